@@ -1,0 +1,1 @@
+"""Training-time augmentations of the observation windows (audio waveforms and frames)."""

@@ -1,0 +1,1 @@
+"""Encoders turn one modality's observation window into tokens of the policy's width."""

@@ -1,0 +1,1 @@
+"""Vision encoders: one token per observed frame."""

@@ -1,0 +1,1 @@
+"""Fusions turn the modality tokens into one conditioning vector."""

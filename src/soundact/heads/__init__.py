@@ -1,0 +1,1 @@
+"""Heads turn the conditioning vector into an action trajectory."""
