@@ -1,0 +1,46 @@
+"""One channel only: the downmix (L+R)/2 or a single microphone. The paper's "Audio-Visual (Mono)" row.
+
+Without a second channel there is no level or time difference, so direction must come from loudness changes
+as the arm moves.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+from torch import nn
+
+from .spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
+from .stft import ComplexStft, StftParams, compress
+
+
+class MonoParams(SpectrogramParams):
+    source: Literal["downmix", "left", "right"] = Field("downmix", description="which single channel to hear")
+    stft: StftParams = Field(default_factory=StftParams)
+
+
+class _MonoMagnitude(nn.Module):
+    def __init__(self, p: StftParams, source: str):
+        super().__init__()
+        self.stft = ComplexStft(p)
+        self.compression = p.compression
+        self.source = source
+
+    def forward(self, audio):
+        if self.source == "downmix":
+            x = audio.mean(dim=1, keepdim=True)
+        else:
+            x = audio[:, :1] if self.source == "left" else audio[:, 1:2]
+        return compress(self.stft(x).abs(), self.compression)
+
+
+class MonoEncoder(SpectrogramEncoder):
+    """1-channel STFT magnitude -> ResNet-18 -> MLP."""
+
+    Params = MonoParams
+
+    def build_frontend(self, params: MonoParams):
+        if params.source == "right" and self.channels < 2:
+            raise ValueError("audio_encoder.params.source is 'right' but the recording has one channel")
+        return _MonoMagnitude(params.stft, params.source), 1

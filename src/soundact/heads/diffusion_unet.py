@@ -1,0 +1,204 @@
+"""The Diffusion Policy head: a FiLM-conditioned 1-D UNet denoising the action trajectory.
+
+The noise schedulers come from diffusers: they are well kept, tested against the papers that define them, and the
+same classes Diffusion Policy and ManiWAV use, so numbers stay comparable. Two rules keep them safe here:
+
+- Training noise always goes through a DDPM scheduler built from the same betas, whatever sampler is selected:
+  the forward process is the same for all of them, and DPM-Solver's ``add_noise`` depends on whatever inference
+  timesteps were last set (its state), which must never leak into training.
+- Schedulers are stateful (``set_timesteps``, DPM-Solver's step counter and model-output history), so every
+  :meth:`DiffusionUnetHead.sample` call builds its own sampler from the stored config: concurrent calls (two
+  threads, or an EMA copy next to the live model) cannot disturb each other.
+
+The schedulers are plain attributes, not modules: nothing of theirs is in the state dict, which holds only the
+UNet's weights. Their math runs in float32 outside autocast (the UNet itself may run under bf16 autocast).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
+from pydantic import Field, PositiveInt, field_validator, model_validator
+
+from ..specs import ComponentParams
+from .base import ActionHead
+from .unet1d import ConditionalUnet1D
+
+_SAMPLERS: dict[str, type] = {
+    "ddim": DDIMScheduler,
+    "ddpm": DDPMScheduler,
+    "dpm_solver": DPMSolverMultistepScheduler,
+}
+
+
+class DiffusionUnetParams(ComponentParams):
+    down_dims: list[PositiveInt] = Field(
+        default_factory=lambda: [256, 512, 1024],
+        min_length=1,
+        description="UNet channel widths per level, input side first; the time axis halves between levels",
+    )
+    kernel_size: PositiveInt = Field(5, description="temporal kernel of every conv block (odd)")
+    n_groups: PositiveInt = Field(8, description="GroupNorm groups; must divide every entry of down_dims")
+    step_embed_dim: PositiveInt = Field(128, description="width of the sinusoidal diffusion-step embedding (even)")
+    scheduler: Literal["ddim", "ddpm", "dpm_solver"] = Field(
+        "ddim", description="diffusers sampler used at inference: DDIM, DDPM (ancestral) or DPM-Solver++ (multistep)"
+    )
+    num_train_timesteps: PositiveInt = Field(50, description="diffusion steps of the training noise schedule")
+    num_inference_steps: PositiveInt = Field(16, description="denoising steps when sampling (<= num_train_timesteps)")
+    beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear"] = Field(
+        "squaredcos_cap_v2", description="noise schedule; squaredcos_cap_v2 is the cosine schedule of Diffusion Policy"
+    )
+    beta_start: float = Field(1e-4, gt=0, lt=1, description="first beta (linear schedules only)")
+    beta_end: float = Field(0.02, gt=0, lt=1, description="last beta (linear schedules only)")
+    clip_sample: bool = Field(True, description="clip each step's predicted clean trajectory to [-1, 1]")
+    prediction_type: Literal["epsilon", "sample"] = Field(
+        "epsilon", description="what the UNet predicts: the added noise or the clean trajectory"
+    )
+
+    @field_validator("kernel_size")
+    @classmethod
+    def _odd_kernel(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError(f"kernel_size must be odd so convolutions keep the trajectory length, got {v}")
+        return v
+
+    @field_validator("step_embed_dim")
+    @classmethod
+    def _even_embed(cls, v: int) -> int:
+        if v % 2:
+            raise ValueError(f"step_embed_dim must be even (half sine, half cosine), got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "DiffusionUnetParams":
+        bad = [d for d in self.down_dims if d % self.n_groups]
+        if bad:
+            raise ValueError(
+                f"n_groups ({self.n_groups}) must divide every entry of down_dims {self.down_dims}; "
+                f"it does not divide {bad}"
+            )
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise ValueError(
+                f"num_inference_steps ({self.num_inference_steps}) cannot exceed "
+                f"num_train_timesteps ({self.num_train_timesteps})"
+            )
+        if self.beta_schedule != "squaredcos_cap_v2" and self.beta_end <= self.beta_start:
+            raise ValueError(f"beta_end ({self.beta_end}) must be greater than beta_start ({self.beta_start})")
+        return self
+
+
+def _randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
+    # drawn on the generator's own device, so a CPU generator gives the same numbers whatever the model's device
+    gen_device = generator.device if generator is not None else device
+    return torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
+
+
+class DiffusionUnetHead(ActionHead):
+    """Diffusion Policy: denoises ``[B, horizon, action_dim]`` from Gaussian noise, conditioned on ``cond``."""
+
+    Params = DiffusionUnetParams
+
+    def __init__(self, params: DiffusionUnetParams | dict, *, action_dim: int, horizon: int, cond_dim: int):
+        if not isinstance(params, DiffusionUnetParams):
+            params = DiffusionUnetParams.model_validate(params)
+        for name, value, low in (("action_dim", action_dim, 1), ("horizon", horizon, 1), ("cond_dim", cond_dim, 0)):
+            if not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+        super().__init__(params, action_dim=action_dim, horizon=horizon, cond_dim=cond_dim)
+        self.unet = ConditionalUnet1D(
+            input_dim=action_dim,
+            cond_dim=cond_dim,
+            down_dims=params.down_dims,
+            kernel_size=params.kernel_size,
+            n_groups=params.n_groups,
+            step_embed_dim=params.step_embed_dim,
+        )
+        # plain attributes (not modules, not buffers): kept out of the state dict on purpose
+        self._train_scheduler = DDPMScheduler(**self._scheduler_kwargs("ddpm"))
+        self._sampler_cls = _SAMPLERS[params.scheduler]
+        self._sampler_config = self._scheduler_kwargs(params.scheduler)
+
+    # -- schedulers ------------------------------------------------------------------------------------
+    def _scheduler_kwargs(self, kind: str) -> dict[str, Any]:
+        p = self.params
+        kw: dict[str, Any] = dict(
+            num_train_timesteps=p.num_train_timesteps,
+            beta_schedule=p.beta_schedule,
+            beta_start=p.beta_start,
+            beta_end=p.beta_end,
+            prediction_type=p.prediction_type,
+        )
+        if kind == "ddpm":
+            kw.update(clip_sample=p.clip_sample, clip_sample_range=1.0, variance_type="fixed_small")
+        elif kind == "ddim":
+            # as Diffusion Policy: the final step lands on the clean sample, timesteps start at 0
+            kw.update(clip_sample=p.clip_sample, clip_sample_range=1.0, set_alpha_to_one=True, steps_offset=0)
+        elif kind == "dpm_solver":
+            # DPM-Solver++ has no clip_sample; thresholding with sample_max_value=1 is exactly a clip of the
+            # predicted clean sample to [-1, 1] (the dynamic threshold is clamped to [1, 1])
+            kw.update(thresholding=p.clip_sample, sample_max_value=1.0, algorithm_type="dpmsolver++")
+        return kw
+
+    def make_sampler(self, num_inference_steps: int | None = None, device: torch.device | str | None = None):
+        """A fresh diffusers scheduler with its timesteps set: one per sampling call, never shared."""
+        sched = self._sampler_cls(**self._sampler_config)
+        sched.set_timesteps(num_inference_steps or self.params.num_inference_steps, device=device)
+        return sched
+
+    # -- checks ----------------------------------------------------------------------------------------
+    def _check_cond(self, cond: torch.Tensor) -> None:
+        if cond.ndim != 2 or cond.shape[1] != self.cond_dim:
+            raise ValueError(f"cond must have shape [B, {self.cond_dim}], got {tuple(cond.shape)}")
+
+    # -- training --------------------------------------------------------------------------------------
+    def compute_loss(
+        self, cond: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        self._check_cond(cond)
+        expected = (cond.shape[0], self.horizon, self.action_dim)
+        if tuple(actions.shape) != expected:
+            raise ValueError(f"actions must have shape {list(expected)}, got {list(actions.shape)}")
+        device = actions.device
+        clean = actions.float()
+        noise = _randn(tuple(clean.shape), generator, device)
+        gen_device = generator.device if generator is not None else device
+        steps = torch.randint(
+            0, self.params.num_train_timesteps, (clean.shape[0],), generator=generator, device=gen_device
+        ).to(device)
+        with torch.autocast(device_type=device.type, enabled=False):
+            noisy = self._train_scheduler.add_noise(clean, noise, steps)
+        pred = self.unet(noisy, steps, cond)
+        target = noise if self.params.prediction_type == "epsilon" else clean
+        return F.mse_loss(pred.float(), target)
+
+    # -- inference -------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample(
+        self,
+        cond: torch.Tensor,
+        generator: torch.Generator | None = None,
+        num_inference_steps: int | None = None,
+    ) -> torch.Tensor:
+        self._check_cond(cond)
+        if num_inference_steps is not None and not 1 <= num_inference_steps <= self.params.num_train_timesteps:
+            raise ValueError(
+                f"num_inference_steps must be in [1, {self.params.num_train_timesteps}], got {num_inference_steps}"
+            )
+        device = cond.device
+        sched = self.make_sampler(num_inference_steps, device=device)
+        x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
+        for t in sched.timesteps:
+            out = self.unet(x, t, cond).float()
+            with torch.autocast(device_type=device.type, enabled=False):
+                x = sched.step(out, t, x, generator=generator).prev_sample.float()
+        return x
+
+    def extra_repr(self) -> str:
+        p = self.params
+        return (
+            f"scheduler={p.scheduler}, train_steps={p.num_train_timesteps}, "
+            f"inference_steps={p.num_inference_steps}, prediction={p.prediction_type}"
+        )

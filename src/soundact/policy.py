@@ -1,0 +1,132 @@
+"""A policy assembled from a spec: encoders -> fusion -> (+ state) -> head.
+
+``SoundActPolicy(spec)`` looks every component up in its registry, validates its params with the
+component's own model and builds it with the sizes the spec implies. The normaliser of state and actions
+lives inside the policy (so it is saved in every checkpoint), as in Diffusion Policy.
+"""
+
+from __future__ import annotations
+
+import torch
+from pydantic import ValidationError
+from torch import nn
+
+from .normalizer import Normalizer
+from .registry import get_component
+from .specs import ComponentSpec, PolicySpec, SpecError, _explain
+
+VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
+
+
+def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> nn.Module:
+    """Build one component; a problem with its params or sizes is a SpecError naming ``path``."""
+    cls = get_component(kind, cs.name)
+    try:
+        params = cls.Params.model_validate(cs.params)
+    except ValidationError as exc:
+        raise SpecError(f"{kind} {cs.name!r}", [_explain(e, cls.Params, f"{path}.params") for e in exc.errors()])
+    try:
+        return cls(params, **context)
+    except ValueError as exc:
+        raise SpecError(f"{kind} {cs.name!r}", [(path, str(exc))]) from None
+
+
+class ObservationError(ValueError):
+    """An observation batch that does not fit the policy's spec."""
+
+
+class SoundActPolicy(nn.Module):
+    def __init__(self, spec: PolicySpec):
+        super().__init__()
+        self.spec = spec
+        obs, act, width = spec.observation, spec.action, spec.width
+        modality_ids: list[int] = []
+        self.vision = self.audio = None
+        if spec.vision_encoder is not None:
+            self.vision = build_component(
+                "vision_encoder", spec.vision_encoder, "vision_encoder",
+                out_dim=width, image_size=obs.image_size, n_frames=obs.n_obs_steps,
+            )
+            modality_ids += [VISION] * self.vision.n_tokens
+        if spec.audio_encoder is not None:
+            self.audio = build_component(
+                "audio_encoder", spec.audio_encoder, "audio_encoder",
+                out_dim=width, sample_rate=obs.audio_rate, num_samples=obs.audio_samples,
+                channels=obs.audio_channels,
+            )
+            modality_ids += [AUDIO] * self.audio.n_tokens
+        self.register_buffer("modality_ids", torch.tensor(modality_ids, dtype=torch.long), persistent=False)
+        self.fusion = build_component(
+            "fusion", spec.fusion, "fusion", width=width, n_tokens=len(modality_ids), n_modalities=2
+        )
+        self.cond_dim = width + obs.n_obs_steps * obs.state_dim
+        self.head = build_component(
+            "head", spec.head, "head", action_dim=act.dim, horizon=act.horizon, cond_dim=self.cond_dim
+        )
+        self.audio_augment = nn.ModuleList()
+        self.vision_augment = nn.ModuleList()
+        for i, cs in enumerate(spec.augmentations):
+            aug = build_component(
+                "augmentation", cs, f"augmentations.{i}", sample_rate=obs.audio_rate, image_size=obs.image_size
+            )
+            encoder = self.audio if aug.modality == "audio" else self.vision
+            if encoder is None:
+                raise SpecError(
+                    f"augmentation {cs.name!r}",
+                    [(f"augmentations.{i}", f"augments {aug.modality} but the spec has no {aug.modality}_encoder")],
+                )
+            (self.audio_augment if aug.modality == "audio" else self.vision_augment).append(aug)
+        self.normalizer = Normalizer({"state": obs.state_dim, "action": act.dim})
+
+    # -- observations ----------------------------------------------------------------------------------
+    def check_observation(self, obs: dict[str, torch.Tensor]) -> None:
+        """Refuse a batch whose shapes or values do not fit the spec, saying what was expected."""
+        o = self.spec.observation
+        expected = {"state": (o.n_obs_steps, o.state_dim)}
+        if self.vision is not None:
+            expected["image"] = (o.n_obs_steps, 3, o.image_size, o.image_size)
+        if self.audio is not None:
+            expected["audio"] = (o.audio_channels, o.audio_samples)
+        for key, shape in expected.items():
+            if key not in obs:
+                raise ObservationError(f"observation has no {key!r} (it has: {', '.join(sorted(obs))})")
+            x = obs[key]
+            if x.dim() != len(shape) + 1 or tuple(x.shape[1:]) != shape:
+                what = {"audio": f"[batch, channels={shape[0]}, samples={shape[1]} ({o.audio_seconds} s at "
+                                 f"{o.audio_rate} Hz)]"}.get(key, f"[batch, {', '.join(map(str, shape))}]")
+                raise ObservationError(f"observation {key!r}: expected shape {what}, got {list(x.shape)}")
+            if x.is_floating_point() and not torch.isfinite(x).all():
+                raise ObservationError(f"observation {key!r} contains NaN or Inf values")
+
+    def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The conditioning vector: fused modality tokens joined with the normalised state history."""
+        self.check_observation(obs)
+        tokens = []
+        if self.vision is not None:
+            images = obs["image"]
+            images = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+            for aug in self.vision_augment:
+                images = aug(images)
+            tokens.append(self.vision(images))
+        if self.audio is not None:
+            audio = obs["audio"].float()
+            for aug in self.audio_augment:
+                audio = aug(audio)
+            tokens.append(self.audio(audio))
+        fused = self.fusion(torch.cat(tokens, dim=1), self.modality_ids)
+        state = self.normalizer.normalize("state", obs["state"].float()).flatten(1)
+        return torch.cat([fused, state.to(fused.dtype)], dim=-1)
+
+    # -- training and inference ------------------------------------------------------------------------
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        actions = batch["action"].float()
+        a = self.spec.action
+        if tuple(actions.shape[1:]) != (a.horizon, a.dim):
+            raise ObservationError(f"batch 'action': expected [batch, {a.horizon}, {a.dim}], got {list(actions.shape)}")
+        return self.head.compute_loss(self.encode(batch), self.normalizer.normalize("action", actions))
+
+    @torch.no_grad()
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions ``[B, horizon, action_dim]`` in the dataset's units."""
+        actions = self.head.sample(self.encode(obs), generator=generator)
+        return self.normalizer.unnormalize("action", actions.float())
