@@ -1,0 +1,123 @@
+"""The registry: entry-point discovery, injection, conflicts, broken plugins, unknown names."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+from helpers import write_distribution
+from soundact.encoders.audio.stft_magnitude import StftMagnitudeEncoder
+from soundact.registry import (
+    KINDS,
+    ComponentConflictError,
+    ComponentImportError,
+    UnknownComponentError,
+    registry,
+)
+
+BUILT_INS = {
+    "audio_encoder": {"stft_magnitude", "stft_mag_phase", "log_mel", "mono"},
+    "vision_encoder": {"clip_vit", "resnet18", "small_vit"},
+    "fusion": {"concat", "attention"},
+    "head": {"diffusion_unet", "mlp"},
+    "augmentation": {"spatial_noise", "background_noise", "random_crop", "color_jitter"},
+}
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_built_ins_come_from_the_packages_own_entry_points(kind):
+    reg = registry(kind)
+    assert BUILT_INS[kind] <= set(reg.names())
+    for r in reg.registrations():
+        if r.name in BUILT_INS[kind]:
+            assert r.origin.startswith("soundact=="), r
+            assert r.target.startswith("soundact.")
+            assert reg.get(r.name).Params is not None
+
+
+def test_an_injected_component_is_usable_by_name_and_removed_afterwards():
+    reg = registry("audio_encoder")
+
+    class Fake(StftMagnitudeEncoder):
+        pass
+
+    with reg.injected("fake_audio", Fake, origin="test"):
+        assert reg.get("fake_audio") is Fake
+        assert "fake_audio" in reg.names()
+    assert "fake_audio" not in reg.names()
+    with pytest.raises(UnknownComponentError):
+        reg.get("fake_audio")
+
+
+def test_an_injection_shadows_an_installed_name_only_while_active():
+    reg = registry("fusion")
+    original = reg.get("concat")
+
+    class Other(original):
+        pass
+
+    with reg.injected("concat", Other):
+        assert reg.get("concat") is Other
+    assert reg.get("concat") is original
+
+
+def test_unknown_name_lists_the_known_ones_and_suggests_the_closest():
+    with pytest.raises(UnknownComponentError) as err:
+        registry("audio_encoder").get("stft_magnitud")
+    msg = str(err.value)
+    assert "'stft_magnitude'" in msg and "Did you mean" in msg
+    for name in BUILT_INS["audio_encoder"]:
+        assert name in msg
+    assert "soundact.audio_encoders" in msg
+
+
+def test_two_distributions_claiming_one_name_is_an_error_naming_both(fake_site):
+    (fake_site / "plug_a.py").write_text("from soundact.fusion.concat import ConcatFusion as A\n")
+    (fake_site / "plug_b.py").write_text("from soundact.fusion.concat import ConcatFusion as B\n")
+    write_distribution(fake_site, "plug-a", "1.0", {"soundact.fusions": {"twin": "plug_a:A"}})
+    write_distribution(fake_site, "plug-b", "2.3", {"soundact.fusions": {"twin": "plug_b:B"}})
+    with pytest.raises(ComponentConflictError) as err:
+        registry("fusion").get("twin")
+    msg = str(err.value)
+    assert "plug-a==1.0" in msg and "plug-b==2.3" in msg
+    assert "plug_a:A" in msg and "plug_b:B" in msg
+    # the conflict is local to that name
+    assert registry("fusion").get("attention").__name__ == "AttentionFusion"
+
+
+def test_a_plugin_that_fails_to_import_is_reported_and_the_others_still_work(fake_site):
+    (fake_site / "broken_plug.py").write_text("raise ImportError('needs libfoo')\n")
+    (fake_site / "good_plug.py").write_text(textwrap.dedent("""
+        from soundact.heads.mlp import MlpHead
+        class GoodHead(MlpHead):
+            pass
+    """))
+    write_distribution(fake_site, "broken-plug", "0.1", {"soundact.heads": {"broken": "broken_plug:Head"}})
+    write_distribution(fake_site, "good-plug", "0.1", {"soundact.heads": {"good": "good_plug:GoodHead"}})
+    reg = registry("head")
+    with pytest.raises(ComponentImportError) as err:
+        reg.get("broken")
+    assert "broken-plug==0.1" in str(err.value) and "needs libfoo" in str(err.value)
+    with pytest.warns(RuntimeWarning, match="needs libfoo"):
+        loaded = reg.try_load_all()
+    assert isinstance(loaded["broken"], ComponentImportError)
+    assert loaded["good"].__name__ == "GoodHead"
+    assert loaded["diffusion_unet"].__name__ == "DiffusionUnetHead"
+
+
+def test_a_target_without_params_is_not_a_component(fake_site):
+    (fake_site / "not_a_component.py").write_text("class Thing:\n    pass\n")
+    write_distribution(fake_site, "odd-plug", "0.1", {"soundact.fusions": {"thing": "not_a_component:Thing"}})
+    with pytest.raises(ComponentImportError, match="needs a `Params` attribute"):
+        registry("fusion").get("thing")
+
+
+def test_components_cli_lists_kinds_origins_and_defaults(capsys):
+    from soundact.cli import main
+
+    assert main(["components", "--kind", "audio_encoder"]) == 0
+    out = capsys.readouterr().out
+    assert "stft_magnitude  [soundact==" in out
+    assert "stft.n_fft: int = 512" in out
+    assert "soundact.audio_encoders" in out
