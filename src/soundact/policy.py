@@ -125,6 +125,10 @@ class SoundActPolicy(nn.Module):
             raise ObservationError(f"batch 'action': expected [batch, {a.horizon}, {a.dim}], got {list(actions.shape)}")
         return self.head.compute_loss(self.encode(batch), self.normalizer.normalize("action", actions))
 
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The training loss (so DistributedDataParallel can wrap the policy)."""
+        return self.compute_loss(batch)
+
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
         """Actions ``[B, horizon, action_dim]`` in the dataset's units."""

@@ -64,9 +64,14 @@ class MlpHead(ActionHead):
         if cond.ndim != 2 or cond.shape[1] != self.cond_dim:
             raise ValueError(f"cond must have shape [B, {self.cond_dim}], got {tuple(cond.shape)}")
 
-    def forward(self, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, cond: torch.Tensor, *, dropout: bool = True) -> torch.Tensor:
         self._check_cond(cond)
-        return self.net(cond).view(cond.shape[0], self.horizon, self.action_dim)
+        h = cond
+        for layer in self.net:
+            # sampling skips dropout even in train mode (no train/eval toggling, which is not thread-safe)
+            if dropout or not isinstance(layer, nn.Dropout):
+                h = layer(h)
+        return h.view(cond.shape[0], self.horizon, self.action_dim)
 
     def compute_loss(self, cond: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         expected = (cond.shape[0], self.horizon, self.action_dim)
@@ -77,4 +82,4 @@ class MlpHead(ActionHead):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         # deterministic regression: the generator is accepted for interface compatibility and not used
-        return self(cond).float()
+        return self(cond, dropout=False).float()

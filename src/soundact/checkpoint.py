@@ -1,0 +1,118 @@
+"""Checkpoints: a trained policy is one safetensors file that carries its own resolved spec.
+
+``model.safetensors`` holds the (EMA) weights, the normaliser included, and the resolved spec as metadata, so
+``load_policy(path)`` needs nothing else. ``train_state.pt`` holds what resuming needs (raw weights, EMA,
+optimizer, schedule, step, RNG) and is read with ``torch.load(weights_only=True)``: tensors and plain data only.
+Both are written to a temporary file and renamed into place, so a kill at any moment leaves the previous
+checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
+
+MODEL_FILE = "model.safetensors"
+STATE_FILE = "train_state.pt"
+FORMAT = "soundact-policy/1"
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_policy(path: str | Path, policy: torch.nn.Module, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``policy``'s weights and resolved spec to ``path`` (a .safetensors file) atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    meta = {"format": FORMAT, "spec": dump_spec(policy.spec), "extra": json.dumps(extra or {})}
+    _atomic(path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
+    return path
+
+
+def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tensor], dict[str, Any]]:
+    import yaml
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / MODEL_FILE
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as fh:
+            meta = fh.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a readable safetensors file: {exc}") from None
+    if meta.get("format") != FORMAT or "spec" not in meta:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a soundact policy (no embedded spec)")
+    try:
+        spec = resolve_spec(yaml.safe_load(meta["spec"]), f"{path} (embedded spec)")
+    except SpecError as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: its embedded spec is no longer valid here:\n{exc}") from None
+    return spec, tensors, json.loads(meta.get("extra", "{}"))
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu"):
+    """Rebuild a policy from a checkpoint file (or a run folder holding ``model.safetensors``)."""
+    from .policy import SoundActPolicy
+
+    spec, tensors, _ = read_policy_file(path)
+    policy = SoundActPolicy(spec)
+    load_state_strict(policy, tensors, str(path))
+    return policy.to(device).eval()
+
+
+def load_state_strict(policy: torch.nn.Module, tensors: dict[str, torch.Tensor], where: str) -> None:
+    """Load weights, explaining any mismatch between the checkpoint and the model its spec builds."""
+    own = policy.state_dict()
+    missing = sorted(set(own) - set(tensors))
+    unexpected = sorted(set(tensors) - set(own))
+    wrong = sorted(k for k in set(own) & set(tensors) if own[k].shape != tensors[k].shape)
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} weights missing (e.g. {missing[:3]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected weights (e.g. {unexpected[:3]})")
+        if wrong:
+            k = wrong[0]
+            parts.append(f"{len(wrong)} with other shapes (e.g. {k}: model {list(own[k].shape)}, "
+                         f"checkpoint {list(tensors[k].shape)})")
+        raise CheckpointError(f"checkpoint {where} does not match the model its spec builds: " + "; ".join(parts))
+    policy.load_state_dict(tensors)
+
+
+def save_train_state(path: str | Path, state: dict[str, Any]) -> None:
+    path = Path(path)
+    _atomic(path, lambda tmp: torch.save(state, tmp))
+
+
+def load_train_state(path: str | Path) -> dict[str, Any]:
+    try:
+        return torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"training state {str(path)!r} cannot be read: {type(exc).__name__}: {exc}") from None
