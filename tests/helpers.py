@@ -20,3 +20,53 @@ def write_distribution(root: Path, name: str, version: str, entry_points: dict[s
         lines += [f"{k} = {v}" for k, v in eps.items()]
     (info / "entry_points.txt").write_text("\n".join(lines) + "\n")
     return info
+
+
+# a profile on top of the CPU one that makes a model small enough to train for a few steps in a test
+TINY = {
+    "name": "@tiny",
+    "width": 32,
+    "observation": {"image_size": 32, "audio_seconds": 0.5},
+    "vision_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}}},
+    "audio_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}, "mlp_hidden": 32}},
+    "fusion": {"params": {"depth": 1, "heads": 2}},
+    "head": {"params": {"down_dims": [16, 32], "n_groups": 4}},
+    "training": {"batch_size": 4, "epochs": 1, "warmup_steps": 2, "checkpoint_every": 2, "precision": "fp32"},
+}
+
+
+def tiny_spec(name: str = "ours", **training):
+    """A Table I spec with the CPU profile and the tiny overlay (plus training overrides)."""
+    from soundact.specs import apply_profile, read_yaml, resolve_spec
+
+    data = apply_profile(apply_profile(read_yaml(SPECS / f"{name}.yaml"), read_yaml(CPU_PROFILE)), TINY)
+    if training:
+        data = apply_profile(data, {"training": training})
+    return resolve_spec(data, f"{name} (tiny)")
+
+
+def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, audio_rate: int = 16000, seed: int = 0):
+    """A small episode store whose action depends on which channel is louder (a learnable audio cue)."""
+    import numpy as np
+
+    from soundact.data.store import EpisodeStore
+
+    rng = np.random.default_rng(seed)
+    store = EpisodeStore.create(path, {"control_rate": 20.0, "audio_rate": audio_rate, "source": "synthetic"})
+    per_step = audio_rate // 20
+    for e in range(episodes):
+        side = 1.0 if e % 2 else -1.0
+        t = np.arange(steps * per_step) / audio_rate
+        tone = np.sin(2 * np.pi * 1000 * t).astype(np.float32)
+        gains = (0.8, 0.2) if side < 0 else (0.2, 0.8)
+        audio = np.stack([gains[0] * tone, gains[1] * tone]) + 0.01 * rng.standard_normal((2, t.size)).astype(np.float32)
+        store.append_episode(
+            image=rng.integers(0, 255, (steps, image, image, 3), dtype=np.uint8),
+            state=rng.standard_normal((steps, 4)).astype(np.float32),
+            action=np.tile([[0.0, 0.02 * side, 0.0]], (steps, 1)).astype(np.float32),
+            timestamp=np.arange(steps) / 20.0,
+            audio=audio.astype(np.float32),
+            audio_index=(np.arange(steps) + 1) * per_step,
+            info={"side": "left" if side < 0 else "right"},
+        )
+    return store

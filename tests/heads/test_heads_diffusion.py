@@ -43,7 +43,7 @@ def test_registered_and_defaults_are_the_papers():
     "params, field, match",
     [
         (dict(down_dims=[]), "down_dims", "at least 1 item"),
-        (dict(down_dims=[32, 0]), "down_dims", "greater than 0"),
+        (dict(down_dims=[32, 0]), "down_dims", "entries must be positive channel counts"),
         (dict(kernel_size=4), "kernel_size", "kernel_size must be odd"),
         (dict(down_dims=[32, 60]), None, r"n_groups \(8\) must divide .*\[60\]"),
         (dict(step_embed_dim=127), "step_embed_dim", "must be even"),

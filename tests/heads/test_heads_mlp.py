@@ -70,7 +70,7 @@ def test_bf16_autocast():
 @pytest.mark.parametrize(
     "params, field, match",
     [
-        (dict(hidden_dims=[32, 0]), "hidden_dims", "greater than 0"),
+        (dict(hidden_dims=[32, 0]), "hidden_dims", "entries must be positive widths"),
         (dict(dropout=1.0), "dropout", "less than 1"),
         (dict(dropout=-0.1), "dropout", "greater than or equal to 0"),
         (dict(activation="swish"), "activation", "'relu', 'gelu', 'mish', 'silu' or 'tanh'"),

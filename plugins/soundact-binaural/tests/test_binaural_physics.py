@@ -9,12 +9,12 @@ import torch
 
 from soundact_binaural import BinauralCuesEncoder, GccPhatEncoder, default_max_lag, gcc_lags, gcc_phat
 
-from binaural_helpers import RATE, build, delayed_pair
+RATE = 16000  # the sample rate of conftest's `build` fixture
 
 
 # -- GCC-PHAT --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("delay", [-7, -3, -1, 0, 1, 4, 7])
-def test_gcc_peak_is_the_imposed_delay(delay):
+def test_gcc_peak_is_the_imposed_delay(delay, delayed_pair):
     audio = delayed_pair(delay, 4000)
     cc = gcc_phat(audio[:, 0], audio[:, 1], max_lag=9)
     assert cc.shape == (2, (4000 - 512) // 160 + 1, 19)
@@ -23,14 +23,14 @@ def test_gcc_peak_is_the_imposed_delay(delay):
     assert cc.max() <= 1.0 + 1e-5 and cc.amax(-1).min() > 0.9  # whitened: a near-perfect match scores ~1
 
 
-def test_gcc_is_antisymmetric_under_channel_swap():
+def test_gcc_is_antisymmetric_under_channel_swap(delayed_pair):
     audio = delayed_pair(5, 4000)
     forward = gcc_phat(audio[:, 0], audio[:, 1], max_lag=9)
     swapped = gcc_phat(audio[:, 1], audio[:, 0], max_lag=9)
     torch.testing.assert_close(swapped, forward.flip(-1), atol=1e-5, rtol=0)
 
 
-def test_gcc_ignores_gain_and_silence_is_zero():
+def test_gcc_ignores_gain_and_silence_is_zero(delayed_pair):
     audio = delayed_pair(2, 2000)
     a = gcc_phat(audio[:, 0], audio[:, 1], max_lag=4)
     b = gcc_phat(audio[:, 0] * 10.0, audio[:, 1] * 0.01, max_lag=4)  # PHAT discards magnitude
@@ -56,7 +56,7 @@ def test_default_max_lag_is_the_spacing_travel_time_plus_margin():
     assert default_max_lag(16000, mic_spacing_m=0.30, margin=0) == 14
 
 
-def test_encoder_frontend_sees_the_delay_in_the_right_column():
+def test_encoder_frontend_sees_the_delay_in_the_right_column(build, delayed_pair):
     enc = build(GccPhatEncoder, num_samples=4000)
     assert enc.max_lag == default_max_lag(RATE)
     for delay in (-6, 6):
@@ -67,7 +67,7 @@ def test_encoder_frontend_sees_the_delay_in_the_right_column():
 
 # -- ILD / IPD -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("louder", ["left", "right"])
-def test_ild_sign_follows_the_louder_channel(louder):
+def test_ild_sign_follows_the_louder_channel(louder, build, delayed_pair):
     enc = build(BinauralCuesEncoder)
     audio = delayed_pair(0, RATE)
     gain = torch.tensor([1.0, 0.5] if louder == "left" else [0.5, 1.0]).view(1, 2, 1)
@@ -80,14 +80,14 @@ def test_ild_sign_follows_the_louder_channel(louder):
     assert image[:, 1].abs().max() <= 1.0
 
 
-def test_ild_is_clipped():
+def test_ild_is_clipped(build, delayed_pair):
     enc = build(BinauralCuesEncoder, ild_clip_db=10.0)
     audio = delayed_pair(0, RATE) * torch.tensor([1.0, 0.01]).view(1, 2, 1)  # 40 dB louder on the left
     ild = enc.spectrogram(audio)[:, 1]
     assert ild.max() == 1.0 and ild.median() == 1.0
 
 
-def test_ipd_is_the_phase_of_the_delay():
+def test_ipd_is_the_phase_of_the_delay(build):
     # a tone at FFT bin k with the right channel d samples late: angle(L conj R) = 2 pi k d / n_fft
     k, d, n_fft = 32, 2, 512
     enc = build(BinauralCuesEncoder, stft={"n_fft": n_fft, "win_length": 400, "hop_length": 160})
@@ -101,7 +101,7 @@ def test_ipd_is_the_phase_of_the_delay():
     torch.testing.assert_close(cos**2 + sin**2, torch.ones_like(cos), atol=1e-4, rtol=0)
 
 
-def test_silence_gives_finite_neutral_cues():
+def test_silence_gives_finite_neutral_cues(build):
     enc = build(BinauralCuesEncoder)
     image = enc.spectrogram(torch.zeros(1, 2, RATE))
     assert torch.isfinite(image).all()

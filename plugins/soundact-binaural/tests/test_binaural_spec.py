@@ -2,28 +2,29 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
 from soundact.specs import SpecError, load_spec, read_yaml, resolve_spec
 from soundact_binaural import BinauralCuesEncoder
 
-from binaural_helpers import PLUGIN_ROOT, SOUNDACT_ROOT
-
-SPEC = PLUGIN_ROOT / "specs" / "ours_binaural.yaml"
-OURS = SOUNDACT_ROOT / "specs" / "ours.yaml"
-CPU = SOUNDACT_ROOT / "specs" / "profiles" / "cpu.yaml"
+SPEC = Path(__file__).resolve().parents[1] / "specs" / "ours_binaural.yaml"
 
 
 @pytest.fixture(scope="module")
-def library_specs():
-    missing = [p for p in (OURS, CPU) if not p.is_file()]
-    assert not missing, f"these tests use the soundact checkout's specs; not found: {missing}"
-    return OURS, CPU
+def ours(soundact_root):
+    return soundact_root / "specs" / "ours.yaml"
 
 
-def test_differs_from_ours_only_in_the_audio_encoder(library_specs):
-    ours, mine = read_yaml(OURS), read_yaml(SPEC)
+@pytest.fixture(scope="module")
+def cpu(soundact_root):
+    return soundact_root / "specs" / "profiles" / "cpu.yaml"
+
+
+def test_differs_from_ours_only_in_the_audio_encoder(ours):
+    ours, mine = read_yaml(ours), read_yaml(SPEC)
     changed = {k for k in ours.keys() | mine.keys() if ours.get(k) != mine.get(k)}
     assert changed == {"name", "description", "audio_encoder"}
     assert mine["audio_encoder"]["name"] == "binaural_cues"
@@ -37,8 +38,8 @@ def test_validates_at_paper_scale():
     assert "magnitude_floor" in params  # resolved: every default filled in
 
 
-def test_cpu_profile_reaches_the_plugin_params(library_specs):
-    spec = load_spec(SPEC, profile=CPU)
+def test_cpu_profile_reaches_the_plugin_params(cpu):
+    spec = load_spec(SPEC, profile=cpu)
     params = spec.audio_encoder.params
     assert params["backbone"]["channels"] == [16, 32, 64, 128] and params["mlp_hidden"] == 128
     assert params["ild_clip_db"] == 20.0  # the plugin's own params survive the overlay
@@ -58,8 +59,8 @@ def _policy(spec):
     return SoundActPolicy(spec)
 
 
-def test_policy_builds_at_cpu_scale(library_specs):
-    spec = load_spec(SPEC, profile=CPU)
+def test_policy_builds_at_cpu_scale(cpu):
+    spec = load_spec(SPEC, profile=cpu)
     policy = _policy(spec)
     assert isinstance(policy.audio, BinauralCuesEncoder)
     o = spec.observation
@@ -67,9 +68,9 @@ def test_policy_builds_at_cpu_scale(library_specs):
     assert tokens.shape == (2, 1, spec.width)
 
 
-def test_policy_trains_through_the_plugin_encoder(library_specs):
+def test_policy_trains_through_the_plugin_encoder(cpu):
     # one optimisation step's worth: a finite loss and finite gradients reaching the plugin's parameters
-    spec = load_spec(SPEC, profile=CPU)
+    spec = load_spec(SPEC, profile=cpu)
     policy = _policy(spec)
     o, a, g = spec.observation, spec.action, torch.Generator().manual_seed(0)
     policy.normalizer.fit({"state": torch.randn(64, o.state_dim, generator=g),
@@ -88,12 +89,12 @@ def test_policy_trains_through_the_plugin_encoder(library_specs):
     assert any(g.abs().sum() > 0 for g in grads)
 
 
-def test_policy_with_one_microphone_names_the_field(library_specs):
+def test_policy_with_one_microphone_names_the_field(cpu):
     data = read_yaml(SPEC)
     data["observation"]["audio_channels"] = 1
     from soundact.specs import apply_profile
 
-    spec = resolve_spec(apply_profile(data, read_yaml(CPU)), "ours_binaural.yaml")
+    spec = resolve_spec(apply_profile(data, read_yaml(cpu)), "ours_binaural.yaml")
     with pytest.raises(SpecError, match=(r"audio_encoder: binaural_cues needs 2 audio channels \(left, right\), "
                                          r"the spec's observation.audio_channels is 1")):
         _policy(spec)

@@ -35,7 +35,7 @@ _SAMPLERS: dict[str, type] = {
 
 
 class DiffusionUnetParams(ComponentParams):
-    down_dims: list[PositiveInt] = Field(
+    down_dims: list[int] = Field(
         default_factory=lambda: [256, 512, 1024],
         min_length=1,
         description="UNet channel widths per level, input side first; the time axis halves between levels",
@@ -58,18 +58,25 @@ class DiffusionUnetParams(ComponentParams):
         "epsilon", description="what the UNet predicts: the added noise or the clean trajectory"
     )
 
+    @field_validator("down_dims")
+    @classmethod
+    def _positive_dims(cls, v: list[int]) -> list[int]:
+        if any(d < 1 for d in v):
+            raise ValueError("down_dims entries must be positive channel counts")
+        return v
+
     @field_validator("kernel_size")
     @classmethod
     def _odd_kernel(cls, v: int) -> int:
         if v % 2 == 0:
-            raise ValueError(f"kernel_size must be odd so convolutions keep the trajectory length, got {v}")
+            raise ValueError("kernel_size must be odd so convolutions keep the trajectory length")
         return v
 
     @field_validator("step_embed_dim")
     @classmethod
     def _even_embed(cls, v: int) -> int:
         if v % 2:
-            raise ValueError(f"step_embed_dim must be even (half sine, half cosine), got {v}")
+            raise ValueError("step_embed_dim must be even (half sine, half cosine)")
         return v
 
     @model_validator(mode="after")

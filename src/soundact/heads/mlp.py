@@ -10,7 +10,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import Field, PositiveInt
+from pydantic import Field, field_validator
 from torch import nn
 
 from ..specs import ComponentParams
@@ -26,13 +26,20 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
 
 
 class MlpParams(ComponentParams):
-    hidden_dims: list[PositiveInt] = Field(
+    hidden_dims: list[int] = Field(
         default_factory=lambda: [512, 512],
         description="widths of the hidden layers; an empty list is a single linear map",
     )
     activation: Literal["relu", "gelu", "mish", "silu", "tanh"] = Field("mish", description="hidden-layer activation")
     dropout: float = Field(0.0, ge=0.0, lt=1.0, description="dropout after every hidden activation (training only)")
     layer_norm: bool = Field(False, description="LayerNorm after every hidden linear layer")
+
+    @field_validator("hidden_dims")
+    @classmethod
+    def _positive_dims(cls, v: list[int]) -> list[int]:
+        if any(d < 1 for d in v):
+            raise ValueError("hidden_dims entries must be positive widths")
+        return v
 
 
 class MlpHead(ActionHead):

@@ -72,7 +72,7 @@ class FiLMResidualBlock(nn.Module):
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         h = self.block1(x)
         scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)  # each [B, out_ch, 1]
-        h = h + 0 * (scale + bias)
+        h = scale * h + bias
         h = self.block2(h)
         return h + self.skip(x)
 

@@ -40,6 +40,7 @@ class TrainResult:
     steps: int
     final_loss: float
     seconds: float
+    policy: SoundActPolicy | None = None  # the trained (raw, not EMA) policy, still in memory
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -198,7 +199,7 @@ def train(
             log_fh.close()
     if distributed:
         torch.distributed.barrier()
-    return TrainResult(run_dir, step, last_loss, time.time() - start)
+    return TrainResult(run_dir, step, last_loss, time.time() - start, policy)
 
 
 def _drop_rows_after(path: Path, step: int) -> None:
