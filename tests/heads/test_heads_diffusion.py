@@ -13,7 +13,9 @@ from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
 from soundact.registry import get_component
 
 # diffusers' DPM-Solver calls np.array on a tensor (its own code, harmless under numpy 2)
-pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation doesn't accept a copy keyword:DeprecationWarning")
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:__array__ implementation doesn't accept a copy keyword:DeprecationWarning"
+)
 
 SMALL = dict(down_dims=[16, 32], kernel_size=3, n_groups=4, step_embed_dim=16)
 SCHEDULERS = ["ddim", "ddpm", "dpm_solver"]

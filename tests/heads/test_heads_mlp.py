@@ -12,7 +12,8 @@ from soundact.registry import get_component
 
 def _head(action_dim=2, horizon=8, cond_dim=5, **params) -> MlpHead:
     torch.manual_seed(0)
-    return MlpHead(MlpParams(**{"hidden_dims": [32, 32], **params}), action_dim=action_dim, horizon=horizon, cond_dim=cond_dim)
+    params = MlpParams(**{"hidden_dims": [32, 32], **params})
+    return MlpHead(params, action_dim=action_dim, horizon=horizon, cond_dim=cond_dim)
 
 
 def test_registered_with_defaults():
@@ -39,7 +40,7 @@ def test_shapes_loss_and_gradients(hidden_dims, action_dim, horizon):
 def test_activation_is_used(activation):
     head = _head(activation=activation)
     names = {type(m).__name__.lower() for m in head.modules()}
-    assert {"relu": "relu", "gelu": "gelu", "mish": "mish", "silu": "silu", "tanh": "tanh"}[activation] in names
+    assert activation in names
 
 
 def test_sample_is_deterministic_and_ignores_the_generator():

@@ -78,15 +78,32 @@ class Room:
         """Sabine reverberation time (s)."""
         return 0.161 * self.volume / (self.surface * self.absorption)
 
-    def image_sources(self, source: np.ndarray) -> np.ndarray:
-        """[6, 3] first-order image positions (world frame) of a source: mirrored in the x, y and z walls."""
+    def image_sources(self, source: np.ndarray, table=None) -> tuple[np.ndarray, np.ndarray]:
+        """First-order image sources of a source (world frame) and their amplitude factors: [6, 3] and [6].
+
+        Mirrored in the x, y and z walls. ``table`` = ((x0, x1), (y0, y1)) is the table top at world z = 0: for a
+        source above it the floor reflection is blocked by the table, which reflects instead (a hard top, 10 %
+        absorption). A source less than 10 cm above the top (the clock on it) gets neither: its table reflection
+        arrives with the direct sound and is part of how it radiates.
+        """
         o = np.asarray(self.table_origin)
-        q = np.asarray(source, dtype=float) + o
+        src = np.asarray(source, dtype=float)
+        q = src + o
         out = np.repeat(q[None], 6, axis=0)
         for axis in range(3):
             out[2 * axis, axis] = -q[axis]
             out[2 * axis + 1, axis] = 2 * self.size[axis] - q[axis]
-        return out - o
+        amp = np.full(6, math.sqrt(1.0 - self.absorption))
+        world = out - o
+        if table is not None:
+            (x0, x1), (y0, y1) = table
+            if x0 <= src[0] <= x1 and y0 <= src[1] <= y1 and src[2] >= 0.0:
+                if src[2] >= 0.10:
+                    world[4] = [src[0], src[1], -src[2]]  # mirrored in the table top instead of the floor
+                    amp[4] = math.sqrt(0.9)
+                else:
+                    amp[4] = 0.0
+        return world, amp
 
     @property
     def max_path(self) -> float:
@@ -164,6 +181,7 @@ class StereoRenderer:
         rng: np.random.Generator | None = None,
         interpolate: bool = True,
         ref_tip=(0.42, 0.0, 0.25),
+        table=None,
     ):
         self.fs, self.block, self.n_blocks = int(fs), int(block), int(n_blocks)
         self.room = room
@@ -178,7 +196,6 @@ class StereoRenderer:
         need = self.required_length(room, fs, block, n_blocks)
         self.sources = sources
         self._bands, self._paths, self._refl, self._level = [], [], [], []
-        refl_amp = math.sqrt(1.0 - room.absorption)
         for src in sources:
             if len(src.signal) < need:
                 raise ValueError(f"source {src.name!r}: signal has {len(src.signal)} samples, the renderer needs {need}")
@@ -188,8 +205,9 @@ class StereoRenderer:
             x = np.asarray(src.signal[:need])
             # without shadowing the whole signal rides in the low band (gains are then equal for both bands)
             self._bands.append(_split_bands(x, fs, body_radius) if shadow else np.stack([x, np.zeros_like(x)]).astype(np.float32))
-            self._paths.append(np.vstack([pos[None], room.image_sources(pos)]))
-            self._refl.append(np.r_[1.0, np.full(6, refl_amp)])
+            images, amp = room.image_sources(pos, table)
+            self._paths.append(np.vstack([pos[None], images]))
+            self._refl.append(np.r_[1.0, amp])
             self._level.append(float(src.level))
         self._paths_arr = np.stack(self._paths) if sources else np.zeros((0, 7, 3))  # [S, 7, 3]
         self._amp = (np.stack(self._refl) * np.array(self._level)[:, None]) if sources else np.zeros((0, 7))
@@ -202,7 +220,7 @@ class StereoRenderer:
             mic_ref = np.asarray(ref_tip, dtype=float) + self.mic_offsets.mean(axis=0)
             d_img = np.linalg.norm(self._paths_arr[:, 1:] - mic_ref, axis=-1)
             for k, src in enumerate(sources):
-                first = float(np.sum((refl_amp / np.maximum(d_img[k], MIN_DISTANCE)) ** 2))
+                first = float(np.sum((self._refl[k][1:] / np.maximum(d_img[k], MIN_DISTANCE)) ** 2))
                 energy = max(0.2 * diffuse, diffuse - first) * src.level**2
                 h = _tail_ir(room, fs, energy, self.rng)
                 x = np.asarray(src.signal[:need], dtype=np.float32)

@@ -65,9 +65,13 @@ class ClockSound:
         env = np.tile(one, -(-(n + start) // period_n))[start : start + n]
         t = np.arange(n) / fs
         s = np.sin(2 * np.pi * self.freq * t)
-        s3 = s**3
-        # sin 3x and sin 5x from sin x (Chebyshev identities): one transcendental call instead of three
-        tone = s + 0.25 * (3 * s - 4 * s3) + 0.08 * (5 * s - 20 * s3 + 16 * s3 * s * s)
+        s2 = s * s
+        # a piezo buzzer's square-ish tone: odd harmonics 1, 1/3, 1/5, 1/7, with sin(kx) from sin(x) by the
+        # Chebyshev identities (one transcendental call instead of four)
+        s3 = 3 * s - 4 * s * s2
+        s5 = s * (5 - 20 * s2 + 16 * s2 * s2)
+        s7 = s * (7 - 56 * s2 + 112 * s2 * s2 - 64 * s2 * s2 * s2)
+        tone = s + s3 / 3 + s5 / 5 + s7 / 7
         return _normalise(env * tone)
 
 
