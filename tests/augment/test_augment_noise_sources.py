@@ -233,11 +233,19 @@ def test_each_synth_kind_is_finite_at_the_target_level_and_deterministic(kind, r
     assert abs(a.pow(2).mean().sqrt().item() - TARGET_RMS) < 1e-4
     assert torch.equal(a, src.sample(rate, gen(1)))
     assert not torch.equal(a, src.sample(rate, gen(2)))
-    # nothing above 0.45 x the sample rate (every partial is kept below Nyquist)
-    spec = torch.fft.rfft(a.double()).abs().pow(2)
-    freqs = torch.fft.rfftfreq(rate, 1 / rate)
-    if kind in ("tone", "chords"):
-        assert spec[freqs > 0.45 * rate].sum() < 1e-6 * spec.sum()
+
+
+@pytest.mark.parametrize("kind", ["tone", "chords"])
+def test_tonal_kinds_keep_every_partial_below_nyquist(kind):
+    # at 8 kHz many harmonics would pass Nyquist; they are dropped, not aliased. An aliased partial can
+    # land anywhere below Nyquist, but over ten clips some land in the empty top band (0.45-0.5 x rate)
+    rate = 8000
+    src = SynthNoise(rate, [kind])
+    for seed in range(10):
+        a = src.sample(rate, gen(seed)).double()
+        spec = torch.fft.rfft(a * torch.hann_window(rate, dtype=torch.float64)).abs().pow(2)
+        freqs = torch.fft.rfftfreq(rate, 1 / rate)
+        assert spec[freqs > 0.46 * rate].sum() < 1e-4 * spec.sum(), seed  # float32 rounding is ~1e-6
 
 
 @settings(max_examples=25, deadline=None)

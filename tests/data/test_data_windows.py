@@ -144,7 +144,7 @@ def test_resampled_window_equals_the_whole_stream_resampled(tmp_path):
 @settings(max_examples=40, deadline=None)
 @given(orig=st.sampled_from([48000, 44100, 32000, 16000]), n=st.integers(1, 5000), j1=st.integers(-200, 6000), length=st.integers(1, 3000))
 def test_window_resampler_matches_whole_stream(orig, n, j1, length):
-    rng = np.random.default_rng(n + j1)
+    rng = np.random.default_rng(abs(n + j1))
     x = rng.standard_normal((2, n)).astype(np.float32)
     rs = WindowResampler(orig, 16000)
     full = AF.resample(torch.from_numpy(x), orig, 16000) if orig != 16000 else torch.from_numpy(x)

@@ -11,6 +11,8 @@ COMMAND_MODULES = [
     "components",
     "spec",
     "train",
+    "eval",
+    "ablate",
 ]
 
 

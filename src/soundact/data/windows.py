@@ -57,7 +57,7 @@ class WindowResampler:
 
     def end_index(self, orig_index: int) -> int:
         """Output index of the first output sample at or after input index ``orig_index``."""
-        return -((-orig_index * self.new_p) // self.orig_p) + 1
+        return -((-orig_index * self.new_p) // self.orig_p)
 
     def span(self, read, n_orig: int, j0: int, j1: int) -> torch.Tensor:
         """Output samples ``[j0, j1)`` of a stream of ``n_orig`` input samples; ``read(a, b)`` returns input

@@ -1,0 +1,43 @@
+"""``soundact eval CHECKPOINT --setting NAME``: closed-loop SR / PSR on the simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import CliError
+
+
+def run(args) -> int:
+    from ..checkpoint import CheckpointError, load_policy
+    from ..experiments.evaluate import SETTINGS, evaluate, write_report
+
+    try:
+        policy = load_policy(args.checkpoint, device=args.device)
+    except CheckpointError as exc:
+        raise CliError(str(exc)) from None
+    settings = list(SETTINGS) if args.setting == "all" else [args.setting]
+    for setting in settings:
+        report = evaluate(policy, setting, image_size=args.image_size, n_action_steps=args.n_action_steps,
+                          max_episodes=args.episodes, video=args.video if setting == settings[0] else None,
+                          device=args.device, progress=not args.no_progress)
+        print(f"{setting}: SR {report.sr:.2f}  PSR {report.psr:.2f}  ({len(report.episodes)} episodes)")
+        if args.out:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            write_report(report, Path(args.out) / f"eval-{setting}.json")
+    return 0
+
+
+def add_parser(sub) -> None:
+    from ..experiments.evaluate import SETTINGS
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint on the simulator's settings (SR and PSR)")
+    p.add_argument("checkpoint", help="model.safetensors, or the run folder holding it")
+    p.add_argument("--setting", default="in_distribution", choices=[*SETTINGS, "all"])
+    p.add_argument("--episodes", type=int, help="only the first N scenarios of the setting")
+    p.add_argument("--n-action-steps", type=int, help="steps executed per predicted chunk (default: the spec's)")
+    p.add_argument("--image-size", type=int, help="render size (default: the policy's image size)")
+    p.add_argument("--video", help="save the first episode's wrist view as a GIF here")
+    p.add_argument("--out", help="folder for eval-<setting>.json reports")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
