@@ -183,7 +183,7 @@ def test_hue_matches_torchvision_when_available():
     for name, fn in (("contrast", tvf.adjust_contrast), ("saturation", tvf.adjust_saturation), ("brightness", tvf.adjust_brightness)):
         kw = {"brightness": 0, "contrast": 0, "saturation": 0, "hue": 0, name: 0.5}
         ours = jitter(**kw).apply(x, {name: torch.tensor([1.4])})[0, 0]
-        torch.testing.assert_close(ours, fn(x[0, 0], 1.4), rtol=0, atol=1e-5)
+        torch.testing.assert_close(ours, fn(x[0, 0], 1.4), rtol=0, atol=1e-4)  # torchvision's luma red weight is 0.2989
 
 
 def test_jitter_refuses_frames_outside_unit_range():

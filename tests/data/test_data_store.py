@@ -175,6 +175,34 @@ def test_reader_ignores_an_orphan_tail_and_next_append_truncates_it(tmp_path, mo
     assert_episode_equal(r.episode(1), e2)
 
 
+def test_next_append_truncates_before_it_writes(tmp_path, monkeypatch):
+    p = tmp_path / "a.zarr"
+    store = EpisodeStore.create(p, META)
+    store.append_episode(**make_episode(0, 6))
+    monkeypatch.setattr(EpisodeStore, "_commit", lambda self, n_ep, n_steps: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        store.append_episode(**make_episode(1, 8))  # leaves an 8-step orphan tail
+    monkeypatch.undo()
+    a = EpisodeStore.open(p, mode="a")
+    image = a.array("image")
+    real_setitem = type(image).__setitem__
+
+    def fail_on_image(arr, key, value):
+        if arr.shape[1:] == (8, 10, 3):
+            raise KeyboardInterrupt("crash writing the image")
+        return real_setitem(arr, key, value)
+
+    monkeypatch.setattr(type(image), "__setitem__", fail_on_image)
+    with pytest.raises(KeyboardInterrupt):
+        a.append_episode(**make_episode(2, 3))
+    monkeypatch.undo()
+    g = zarr.open_group(str(p), mode="r")
+    # the tail went first: arrays not yet reached by the second append hold exactly the committed steps
+    assert g["data/state"].shape[0] == 6 and g["data/audio"].shape[1] == 6 * 2400
+    assert g["meta/audio_episode_ends"].shape == (1,) and len(g["meta"].attrs["episode_info"]) == 1
+    assert EpisodeStore.open(p).num_episodes == 1
+
+
 class _Crash(BaseException):
     pass
 

@@ -21,7 +21,7 @@ from pydantic import Field
 from ..specs import ComponentParams
 from .base import Augmentation
 
-_LUMA = (0.299, 0.587, 0.114)  # ITU-R 601, as torchvision's rgb_to_grayscale
+_LUMA = (0.299, 0.587, 0.114)  # ITU-R 601 luma (torchvision rounds the red weight to 0.2989)
 
 
 class ColorJitterParams(ComponentParams):

@@ -21,7 +21,9 @@ class CliError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="soundact", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="soundact", description="soundact: robot manipulation policies that hear in stereo and see through a wrist camera"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(f"{__name__}.{name}").add_parser(sub)

@@ -195,7 +195,7 @@ def move_tip(tip: np.ndarray, delta: np.ndarray, obstacles: Obstacles, substeps:
     return p, pushed
 
 
-# -- the MuJoCo model ------------------------------------------------------------------------------------------------
+# -- the MuJoCo model (coarse tessellation, no textures, no shadows, one light: see bench/sim_speed.md) ------------------------------------------------------------------------------------------------
 def _clock_geoms(prefix: str) -> str:
     hx, hy, hz = CLOCK_HALF
     t = TAG_HALF
@@ -236,21 +236,19 @@ def build_xml() -> str:
   <compiler angle="degree"/>
   <option timestep="0.05" gravity="0 0 0"/>
   <visual>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="12" numstacks="8"/>
     <global offwidth="640" offheight="640"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4" specular="0 0 0"/>
   </visual>
   <asset>
-    <texture name="wood" type="2d" builtin="checker" rgb1="0.62 0.50 0.38" rgb2="0.58 0.46 0.34" width="64" height="64"/>
-    <material name="table" texture="wood" texrepeat="12 18"/>
-    <texture name="floor" type="2d" builtin="checker" rgb1="0.30 0.30 0.32" rgb2="0.26 0.26 0.28" width="64" height="64"/>
-    <material name="floor" texture="floor" texrepeat="8 8"/>
+    <!-- plain colours: texture sampling doubles the software renderer's time per frame -->
+    <material name="table" rgba="0.62 0.50 0.38 1"/>
+    <material name="floor" rgba="0.28 0.28 0.30 1"/>
     <material name="clock_body" rgba="0.25 0.55 0.85 1"/>
     <material name="brass" rgba="0.85 0.7 0.3 1"/>
   </asset>
   <worldbody>
     <light name="top" pos="0.4 0 2.0" dir="0 0 -1" castshadow="false" diffuse="0.5 0.5 0.5"/>
-    <light name="side" pos="-0.5 0.5 1.5" dir="0.5 -0.3 -1" castshadow="false" diffuse="0.25 0.25 0.25"/>
     <geom name="floor" type="plane" size="4 4 0.1" pos="0 0 {-TABLE_HEIGHT}" material="floor"/>
     <geom name="table" type="box" size="{hx} {hy} {TABLE_THICKNESS / 2}" pos="{tx} 0 {-TABLE_THICKNESS / 2}" material="table"/>
     <camera name="overview" pos="-0.55 0 0.95" xyaxes="0 -1 0 0.75 0 0.66" fovy="60"/>

@@ -1,0 +1,276 @@
+"""``RingOffEnv``: the beyond-sight ring-off task as a gymnasium environment (20 Hz control, 48 kHz stereo audio)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import scene
+from .acoustics import Room, Source, StereoRenderer
+from .scenarios import SETTINGS, Scenario, check_region, sample_scenario
+from .sounds import FS, ClockSound, WavLibrary, synthesise
+
+CONTROL_RATE = 20.0
+BLOCK = int(FS / CONTROL_RATE)  # 2400 samples of audio per step
+MAX_EPISODE_STEPS = 280  # 14 s
+CLOCK_LEVEL = 0.2  # amplitude gain at 1 m of the clock (signals are normalised to RMS 0.25)
+STATE_NAMES = ["ee_x", "ee_y", "ee_z", "press"]
+ACTION_NAMES = ["dx", "dy", "dz"]
+RESET_OPTIONS = ("scenario", "clock_side")
+
+
+class RingOffEnv(gym.Env):
+    """Find the ringing alarm clock beyond the wrist camera's view by ear, then press its top (ideally its red tag).
+
+    Observation (a dict): ``image`` uint8 [H, W, 3] from the wrist camera; ``state`` float32 [4] = end-effector
+    x, y, z (m, world) and press state (1 while pushing down on a surface); ``audio`` float32 [2, 2400] = the last
+    50 ms of stereo audio at 48 kHz, channel 0 the left microphone, channel 1 the right.
+    Action: float32 [3], the end effector's relative translation (dx, dy, dz) in metres for this step, each in
+    [-max_step, max_step]. Pressing is moving down onto the clock's top.
+    The episode terminates when the clock is pressed (info ``success``; ``precise_success`` when the tip is on the
+    red tag) and is truncated after ``max_episode_steps`` (280 = 14 s).
+
+    ``setting`` picks the scenario distribution a reset draws from when no scenario is passed; pass
+    ``options={"scenario": s}`` for a fixed one (see :mod:`soundact.sim.scenarios`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_RATE)}
+
+    def __init__(
+        self,
+        setting: str = "in_distribution",
+        image_size: int = 224,
+        *,
+        render_mode: str | None = None,
+        max_step: float = 0.025,
+        max_episode_steps: int = MAX_EPISODE_STEPS,
+        room_size: tuple[float, float, float] = (4.0, 3.5, 2.6),
+        room_absorption: float = 0.3,
+        reverb: bool = True,
+        shadow: bool = True,
+        mic_spacing: float = scene.MIC_SPACING,
+        mic_noise: float = 1e-4,
+        ambient_level: float = 5e-4,
+        clock_region=None,
+        distractor_dir: str | None = None,
+        render_image: bool = True,
+        compute_audio: bool = True,
+    ):
+        if setting not in SETTINGS:
+            raise ValueError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+        if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 640:
+            raise ValueError(f"image_size must be an int in [16, 640] (pixels, square), got {image_size!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not (0.001 <= float(max_step) <= 0.05):
+            raise ValueError(f"max_step must be in [0.001, 0.05] m per step, got {max_step!r}")
+        if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be a positive int, got {max_episode_steps!r}")
+        if not (0.04 <= float(mic_spacing) <= 0.4):
+            raise ValueError(f"mic_spacing must be in [0.04, 0.4] m, got {mic_spacing!r}")
+        for name, v in (("mic_noise", mic_noise), ("ambient_level", ambient_level)):
+            if not (0.0 <= float(v) <= 0.1):
+                raise ValueError(f"{name} must be in [0, 0.1] (RMS, full scale = 1), got {v!r}")
+        self.setting = setting
+        self.image_size = int(image_size)
+        self.render_mode = render_mode
+        self.max_step = float(max_step)
+        self.max_episode_steps = int(max_episode_steps)
+        self.room = Room.around_table(room_size, room_absorption, scene.TABLE_HEIGHT)
+        if not self.room.contains(np.array([[scene.TABLE_X[0], scene.TABLE_Y[0], -scene.TABLE_HEIGHT],
+                                            [scene.TABLE_X[1], scene.TABLE_Y[1], 0.6]]), margin=0.0).all():
+            raise ValueError(
+                f"room_size {self.room.size} is too small for the table (it stands 1 m from the back wall and needs "
+                f"about {scene.TABLE_X[1] + 1.0:.1f} x {scene.TABLE_Y[1] - scene.TABLE_Y[0]:.1f} x "
+                f"{scene.TABLE_HEIGHT + 0.6:.2f} m)"
+            )
+        self.reverb, self.shadow = bool(reverb), bool(shadow)
+        self.mic_spacing = float(mic_spacing)
+        self.mic_noise, self.ambient_level = float(mic_noise), float(ambient_level)
+        self.clock_region = check_region(clock_region) if clock_region is not None else None
+        self.wav_library = WavLibrary(distractor_dir, FS) if distractor_dir is not None else None
+        self.render_image, self.compute_audio = bool(render_image), bool(compute_audio)
+
+        lo, hi = scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8),
+                "state": spaces.Box(
+                    np.array([lo[0], lo[1], lo[2], 0.0], np.float32), np.array([hi[0], hi[1], hi[2], 1.0], np.float32)
+                ),
+                "audio": spaces.Box(-1.0, 1.0, (2, BLOCK), np.float32),
+            }
+        )
+        self.action_space = spaces.Box(-self.max_step, self.max_step, (3,), np.float32)
+        self._scene = scene.Scene()
+        self._mic_offsets = scene.mic_offsets(self.mic_spacing)
+        self._renderer: StereoRenderer | None = None
+        self._scenario: Scenario | None = None
+        self._tip = np.array(scene.WORKSPACE_LOW, dtype=float)
+        self._steps = 0
+        self._done = True
+
+    # -- privileged access (the scripted expert and the tests use it; a policy must not) -------------------------------
+    @property
+    def scenario(self) -> Scenario:
+        if self._scenario is None:
+            raise RuntimeError("RingOffEnv: call reset() first")
+        return self._scenario
+
+    @property
+    def tip(self) -> np.ndarray:
+        return self._tip.copy()
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    def clock_in_view(self, xy=None, margin_px: float = 0.0) -> bool:
+        return scene.clock_in_view(self._tip, self.scenario.clock_xy if xy is None else xy, margin_px, self.image_size)
+
+    @property
+    def obstacles(self) -> scene.Obstacles:
+        return self._obstacles
+
+    # -- the gymnasium API ------------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"reset options {unknown} are not known; allowed: {', '.join(RESET_OPTIONS)}")
+        scenario = options.get("scenario")
+        if scenario is not None:
+            if not isinstance(scenario, Scenario):
+                raise ValueError(f"reset option 'scenario' must be a soundact.sim.scenarios.Scenario, got {type(scenario).__name__}")
+            if "clock_side" in options:
+                raise ValueError("reset options 'scenario' and 'clock_side' exclude each other (the scenario fixes the side)")
+        else:
+            side = options.get("clock_side")
+            if side is not None and side not in ("left", "right"):
+                raise ValueError(f"reset option 'clock_side' must be 'left' or 'right', got {side!r}")
+            scenario_seed = int(self.np_random.integers(0, 2**31 - 1))
+            scenario = sample_scenario(self.setting, scenario_seed, side=side, region=self.clock_region)
+        scenario.validate()
+        self._setup(scenario)
+        obs = self._observation(self._audio_start(), pressed=False)
+        return obs, self._info(success=False, precise=False, pressed=None)
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("RingOffEnv.step() called on an episode that has ended (terminated or truncated); call reset()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (3,):
+            raise ValueError(f"action must have 3 values (dx, dy, dz in metres), got shape {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        a = np.clip(a, -self.max_step, self.max_step)  # a real arm's velocity limit, not an error
+        tip_before = self._tip
+        self._tip, pushed = scene.move_tip(self._tip, a, self._obstacles)
+        self._steps += 1
+        surface, k = self._obstacles.surface(self._tip)
+        in_contact = self._tip[2] <= surface + scene.TIP_RADIUS + 1e-6
+        pressed = bool(pushed and in_contact)
+        owner = self._obstacles.owner[k] if (pressed and k >= 0) else (scene.TABLE if pressed else None)
+        success = pressed and owner == scene.CLOCK
+        precise = success and bool(np.all(np.abs(self._tip[:2] - np.asarray(self.scenario.clock_xy)) <= scene.TAG_HALF[:2]))
+        if pressed:
+            self._presses.append(owner)
+        self._scene.set_tip(self._tip)
+        audio = self._audio_step(tip_before, mute_clock=success)
+        obs = self._observation(audio, pressed)
+        terminated = bool(success)
+        truncated = bool(not terminated and self._steps >= self.max_episode_steps)
+        self._done = terminated or truncated
+        reward = (1.0 + (0.5 if precise else 0.0)) if success else 0.0
+        return obs, reward, terminated, truncated, self._info(success, precise, owner)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._scene.render("overview", (480, 640))
+
+    def close(self):
+        self._scene.close()
+        self._renderer = None
+
+    # -- internals -----------------------------------------------------------------------------------------------------
+    def _setup(self, s: Scenario) -> None:
+        self._scenario = s
+        self._tip = np.array(s.ee_start, dtype=float)
+        self._steps = 0
+        self._done = False
+        self._presses: list[str] = []
+        self._obstacles = scene.Obstacles.build(s.clock_xy, s.decoy_xy, s.clutter)
+        self._scene.configure(s.clock_xy, s.decoy_xy, s.clutter)
+        self._scene.set_tip(self._tip)
+        if self.compute_audio:
+            self._renderer = self._build_audio(s)
+
+    def _build_audio(self, s: Scenario) -> StereoRenderer:
+        n_blocks = self.max_episode_steps + 1
+        need = StereoRenderer.required_length(self.room, FS, BLOCK, n_blocks)
+        rng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))
+        clock = ClockSound.sample(rng).render(need, FS)
+        clock_pos = np.array([s.clock_xy[0], s.clock_xy[1], scene.SOUND_HEIGHT])
+        level = CLOCK_LEVEL * 10 ** (s.clock_level_db / 20)
+        sources = [Source(clock, clock_pos, level, "clock")]
+        for i, d in enumerate(s.distractors):
+            drng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xD157, i]))
+            x = self.wav_library.clip(d.kind, need, drng) if self.wav_library is not None else synthesise(d.kind, need, FS, drng)
+            pos = np.asarray(d.position, dtype=float)
+            if not self.room.contains(pos[None], margin=0.05)[0]:
+                raise ValueError(
+                    f"scenario {s.name or s.seed!r}: distractors[{i}].position {pos.tolist()} is outside the room "
+                    f"(room {self.room.size} m with the table origin at {self.room.table_origin})"
+                )
+            sources.append(Source(x, pos, level * 10 ** (d.level_db / 20), d.kind))
+        # the noise generators follow the env's seeded np_random, so reset(seed=...) fixes them too
+        noise_rng = np.random.default_rng(self.np_random.integers(0, 2**63 - 1))
+        return StereoRenderer(
+            sources, self.room, self._mic_offsets, fs=FS, block=BLOCK, n_blocks=n_blocks, reverb=self.reverb,
+            shadow=self.shadow, mic_noise=self.mic_noise, ambient_level=self.ambient_level, rng=noise_rng,
+            ref_tip=s.ee_start, table=(scene.TABLE_X, scene.TABLE_Y),
+        )
+
+    def _audio_start(self) -> np.ndarray:
+        if self._renderer is None:
+            return np.zeros((2, BLOCK), np.float32)
+        return self._renderer.start(self._tip)
+
+    def _audio_step(self, tip_before: np.ndarray, mute_clock: bool) -> np.ndarray:
+        if self._renderer is None:
+            return np.zeros((2, BLOCK), np.float32)
+        return self._renderer.step(self._tip, mute=[0] if mute_clock else None)
+
+    def _observation(self, audio: np.ndarray, pressed: bool) -> dict[str, np.ndarray]:
+        if self.render_image:
+            image = self._scene.render("wrist", self.image_size)
+        else:
+            image = np.zeros((self.image_size, self.image_size, 3), np.uint8)
+        state = np.array([*self._tip, 1.0 if pressed else 0.0], dtype=np.float32)
+        return {"image": image, "state": state, "audio": audio}
+
+    def _info(self, success: bool, precise: bool, pressed: str | None) -> dict[str, Any]:
+        s = self.scenario
+        return {
+            "success": bool(success),
+            "precise_success": bool(precise),
+            "clock_side": s.clock_side,
+            "time": self._steps / CONTROL_RATE,
+            "step": self._steps,
+            "pressed": pressed,  # what the tip pushed on this step: "clock", "decoy", "clutter", "table" or None
+            "setting": s.setting,
+            "scenario": s.name or str(s.seed),
+            "clock_in_view": self.clock_in_view(),
+        }
+
+
+def scenario_dict(s: Scenario) -> dict:
+    """A JSON-friendly form of a scenario (for episode info in datasets)."""
+    return asdict(s)
