@@ -1,6 +1,7 @@
 # The CPU profile: the same structure as any spec, sized to train on a 2-core CPU in minutes.
 # Overlay it on a spec (`--profile specs/profiles/cpu.yaml`): component slots are adjusted only where the spec
-# has them, so vision-only stays vision-only. CLIP ViT-B/16 at 224 px becomes a narrow ResNet-18 at 64 px.
+# has them, so vision-only stays vision-only. CLIP ViT-B/16 at 224 px becomes a narrow ResNet-18 at 64 px;
+# the spectrogram is average-pooled 2x2 before a narrow ResNet-18.
 name: "@cpu"
 width: 128
 observation: {image_size: 64}
@@ -8,7 +9,7 @@ vision_encoder:
   name: resnet18
   params: {backbone: {channels: [16, 32, 64, 128]}}
 audio_encoder:
-  params: {backbone: {channels: [16, 32, 64, 128]}, mlp_hidden: 128}
+  params: {backbone: {channels: [16, 32, 64, 128]}, mlp_hidden: 128, input_pool: [2, 2]}
 fusion:
   params: {depth: 1, heads: 4}
 head:

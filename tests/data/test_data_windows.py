@@ -153,7 +153,8 @@ def test_window_resampler_matches_whole_stream(orig, n, j1, length):
     for k, j in enumerate(range(j1 - length, j1)):
         if 0 <= j < full.shape[1]:
             want[:, k] = full[:, j]
-    torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+    # float32 sums in a different order: ~1e-5 on unit-variance noise; a misaligned window is off by O(1)
+    torch.testing.assert_close(got, want, atol=5e-5, rtol=0)
 
 
 def test_spec_mismatches_fail_up_front(tmp_path, store16):

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from ..specs import ActionSpec, ObservationSpec
+from .images import to_policy_images
 from .store import DatasetError, EpisodeStore
 
 
@@ -217,15 +218,16 @@ class ObservationWindows(Dataset):
         }
 
     def _images(self, frames: np.ndarray) -> torch.Tensor:
-        x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2)  # [T, 3, H, W] uint8
+        x = torch.from_numpy(np.ascontiguousarray(frames))  # [T, H, W, 3] uint8
         size = self.obs.image_size
+        if self.image_dtype == "float32":
+            # the same function the runner uses on the robot: training and deployment see identical frames
+            return to_policy_images(x, size)
+        x = x.permute(0, 3, 1, 2)
         if tuple(x.shape[-2:]) != (size, size):
-            # antialiased: the stored frames are usually larger than the policy's (640x480 -> 224)
             y = F.interpolate(x.float(), size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-            if self.image_dtype == "uint8":
-                return y.round().clamp(0, 255).to(torch.uint8)
-            return (y / 255.0).clamp(0, 1)
-        return x if self.image_dtype == "uint8" else x.float() / 255.0
+            return y.round().clamp(0, 255).to(torch.uint8)
+        return x
 
     def _audio_window(self, e: int, end_local: int) -> torch.Tensor:
         a0, n = int(self._audio_start[e]), int(self._audio_len[e])

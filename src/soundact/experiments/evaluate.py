@@ -71,6 +71,7 @@ def evaluate(
     """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode's wrist view (GIF)."""
     from ..sim import RingOffEnv
     from ..sim.scenarios import scenario_set
+    from ..sim.sounds import FS as SIM_AUDIO_RATE
 
     if setting not in SETTINGS:
         raise ValueError(f"unknown evaluation setting {setting!r}; settings: {', '.join(SETTINGS)}")
@@ -78,7 +79,7 @@ def evaluate(
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
     env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size)
-    runner = PolicyRunner(policy, audio_rate=env.audio_rate, n_action_steps=n_action_steps, device=device,
+    runner = PolicyRunner(policy, audio_rate=SIM_AUDIO_RATE, n_action_steps=n_action_steps, device=device,
                           autocast_bf16=autocast_bf16)
     report = EvalReport(setting)
     try:

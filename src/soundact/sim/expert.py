@@ -31,7 +31,7 @@ class ScriptedExpert:
             self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xE4E27]))
         r = self._rng
         n = self.noise
-        self.speed = float(r.uniform(0.55, 0.85)) if n else 0.7  # fraction of max_step
+        self.speed = float(r.uniform(0.4, 0.7)) if n else 0.55  # fraction of max_step
         self.cruise_z = float(r.uniform(0.21, 0.27)) if n else 0.24
         self.reaction = int(r.integers(0, 5)) if n else 0
         self.aim = np.clip(r.normal(0.0, 0.004, 2), -0.008, 0.008) if n else np.zeros(2)

@@ -8,7 +8,7 @@ The front-end is an ``nn.Module`` so it runs on the model's device, batched.
 from __future__ import annotations
 
 import torch
-from pydantic import Field
+from pydantic import Field, field_validator
 from torch import nn
 
 from ...specs import ComponentParams
@@ -20,6 +20,16 @@ from .base import AudioEncoder
 class SpectrogramParams(ComponentParams):
     backbone: ResNetParams = Field(default_factory=ResNetParams, description="the ResNet-18 over the spectrogram")
     mlp_hidden: int = Field(512, ge=0, description="hidden width of the projection MLP (0: one linear layer)")
+    input_pool: tuple[int, int] = Field(
+        (1, 1), description="average-pool the spectrogram by (freq, time) before the backbone: a cheaper, coarser input"
+    )
+
+    @field_validator("input_pool")
+    @classmethod
+    def _positive(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if min(v) < 1:
+            raise ValueError(f"input_pool factors must be >= 1, got {list(v)}")
+        return v
 
 
 class SpectrogramEncoder(AudioEncoder):
@@ -30,6 +40,8 @@ class SpectrogramEncoder(AudioEncoder):
         self.frontend, in_chans = self.build_frontend(params)
         self.backbone = build_resnet18(params.backbone, in_chans)
         self.project = projection_mlp(self.backbone.num_features, self.out_dim, params.mlp_hidden)
+        pool = tuple(params.input_pool)
+        self.pool = nn.AvgPool2d(pool, ceil_mode=True) if pool != (1, 1) else nn.Identity()
 
     def build_frontend(self, params) -> tuple[nn.Module, int]:  # pragma: no cover - interface
         """(module mapping [B, C, S] waveforms to [B, K, F, T], K)."""
@@ -41,5 +53,5 @@ class SpectrogramEncoder(AudioEncoder):
             return self.frontend(audio.float())
 
     def forward(self, audio: torch.Tensor) -> torch.Tensor:
-        feats = self.backbone(self.spectrogram(audio))
+        feats = self.backbone(self.pool(self.spectrogram(audio)))
         return self.project(feats).unsqueeze(1)  # [B, 1, out_dim]
