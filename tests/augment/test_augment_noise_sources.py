@@ -295,6 +295,20 @@ def test_synth_rejects_unknown_kinds_and_bad_rates():
         SynthNoise(100)
 
 
+def test_bank_clips_are_fixed_and_calls_depend_only_on_the_generator():
+    a = SynthNoise(16000, ["tone", "clicks"], bank=8, bank_seconds=0.5)
+    b = SynthNoise(16000, ["tone", "clicks"], bank=8, bank_seconds=0.5)
+    for seed in range(20):  # a's bank warms up; b's stays cold
+        a.sample(4000, gen(seed))
+    assert torch.equal(a.sample(4000, gen(99)), b.sample(4000, gen(99)))  # history does not matter
+    assert len(a._bank) <= 8 and a.bank_clip(3).shape == (8000,)
+    assert torch.equal(a.bank_clip(3), b.bank_clip(3))
+    # each draw is a crop (or loop) of one bank clip
+    out = a.sample(3000, gen(5))
+    windows = [c.unfold(0, 3000, 1) for c in a._bank.values()]
+    assert any((w == out).all(dim=1).any() for w in windows)
+
+
 def test_sample_batch_is_independent_clips():
     src = SynthNoise(16000, ["tone"])
     batch = src.sample_batch(3, 1000, gen(0))
@@ -324,7 +338,8 @@ def test_params_check_existence_at_build_time_naming_the_path(tmp_path):
 
 def test_params_build_both_kinds(tmp_path):
     write_wav(tmp_path / "a.wav", sine(100, 0.01, 8000), 8000)
-    assert isinstance(NoiseSourceParams().build(16000), SynthNoise)
+    synth = NoiseSourceParams(synth_bank=3, synth_bank_seconds=0.25).build(16000)
+    assert isinstance(synth, SynthNoise) and synth.bank == 3 and synth.bank_samples == 4000
     src = NoiseSourceParams(kind="folder", folder=str(tmp_path), normalize="peak").build(16000)
     assert isinstance(src, FolderNoise) and src.sample_rate == 16000 and src.normalize == "peak"
     with pytest.raises(ValidationError, match="synth_kinds"):

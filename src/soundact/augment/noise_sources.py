@@ -489,10 +489,15 @@ _SYNTHS = {
 class SynthNoise(NoiseSource):
     """Distractors made here: ``kinds`` is drawn from uniformly (repeat a kind to draw it more often).
 
-    Every clip is scaled to RMS :data:`TARGET_RMS`. Frequencies stay below 0.45 x ``sample_rate``.
+    Every synthesised clip is scaled to RMS :data:`TARGET_RMS`; frequencies stay below 0.45 x
+    ``sample_rate``. With ``bank == 0`` every request is synthesised afresh (a few ms a clip, ~15 ms for
+    babble). With ``bank > 0`` clips come from a bank of ``bank`` clips of ``bank_seconds``, clip ``i``
+    always the same (made from seed ``i`` on first use and kept), cropped or looped to the request at
+    random, like a folder of recordings: after warm-up a batch costs almost nothing. Either way a call's
+    output depends only on the generator's state.
     """
 
-    def __init__(self, sample_rate: int, kinds: Sequence[str] = SYNTH_KINDS):
+    def __init__(self, sample_rate: int, kinds: Sequence[str] = SYNTH_KINDS, *, bank: int = 0, bank_seconds: float = 4.0):
         if sample_rate < 1000:
             raise ValueError(f"sample_rate must be at least 1000 Hz for synthesised noise, got {sample_rate}")
         kinds = list(kinds)
@@ -501,8 +506,13 @@ class SynthNoise(NoiseSource):
         unknown = [k for k in kinds if k not in _SYNTHS]
         if unknown:
             raise ValueError(f"unknown synthesised noise kind(s) {unknown}; expected some of {', '.join(SYNTH_KINDS)}")
+        if bank < 0 or not bank_seconds > 0:
+            raise ValueError(f"bank must be >= 0 and bank_seconds > 0, got {bank} and {bank_seconds}")
         self.sample_rate = int(sample_rate)
         self.kinds = kinds
+        self.bank = int(bank)
+        self.bank_samples = max(1, int(round(bank_seconds * sample_rate)))
+        self._bank: dict[int, torch.Tensor] = {}
 
     def synthesise(self, kind: str, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """One clip of a given kind, float32 ``[num_samples]``."""
@@ -513,11 +523,20 @@ class SynthNoise(NoiseSource):
             return torch.zeros(0)
         return _scale_to_rms(_SYNTHS[kind](num_samples, self.sample_rate, generator)).float()
 
+    def bank_clip(self, index: int) -> torch.Tensor:
+        """Clip ``index`` of the bank: kind ``kinds[index % len(kinds)]``, made from seed ``index``."""
+        if index not in self._bank:
+            kind = self.kinds[index % len(self.kinds)]
+            self._bank[index] = self.synthesise(kind, self.bank_samples, torch.Generator().manual_seed(index))
+        return self._bank[index]
+
     def sample(self, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        if self.bank:
+            return crop_or_loop(self.bank_clip(_randint(self.bank, generator)), num_samples, generator)
         return self.synthesise(self.kinds[_randint(len(self.kinds), generator)], num_samples, generator)
 
     def __repr__(self) -> str:
-        return f"SynthNoise(sample_rate={self.sample_rate}, kinds={self.kinds})"
+        return f"SynthNoise(sample_rate={self.sample_rate}, kinds={self.kinds}, bank={self.bank})"
 
 
 # -- params ----------------------------------------------------------------------------------------
@@ -541,6 +560,13 @@ class NoiseSourceParams(StrictModel):
         description="kinds of synthesised clip, drawn uniformly (repeat one to weight it): "
         "tone, beep, babble (speech-like), clicks (keyboard typing), chords (music-like)",
     )
+    synth_bank: int = Field(
+        256,
+        ge=0,
+        description="synthesised clips kept and reused (clip i always the same, made on first use), cropped at "
+        "random like recordings; 0 synthesises every clip afresh (slower: a few ms each)",
+    )
+    synth_bank_seconds: float = Field(4.0, gt=0, description="length of each bank clip, seconds")
     normalize: Literal["rms", "peak", "none"] = Field(
         "rms",
         description="level of each folder clip before the gain/SNR: 'rms' scales it to RMS 0.1 (-20 dBFS), 'peak' "
@@ -564,4 +590,4 @@ class NoiseSourceParams(StrictModel):
             return FolderNoise(
                 self.folder, sample_rate, categories=self.categories, normalize=self.normalize, cache_mb=self.cache_mb
             )
-        return SynthNoise(sample_rate, self.synth_kinds)
+        return SynthNoise(sample_rate, self.synth_kinds, bank=self.synth_bank, bank_seconds=self.synth_bank_seconds)

@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "train",
     "eval",
     "ablate",
+    "demo",
     "sim",
 ]
 

@@ -1,0 +1,78 @@
+"""``soundact demo``: the whole path on the embedded default, the simulated ring-off task.
+
+Collect expert demonstrations -> train the CPU profile of the paper's policy -> evaluate it in distribution
+-> print SR / PSR. Every stage resumes: rerunning after an interruption continues where it stopped.
+``quick`` runs the same path with a few episodes and steps (for the test suite), with no success target.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..checkpoint import load_policy
+from ..specs import apply_profile, read_yaml, resolve_spec
+from ..train.trainer import train
+from .evaluate import evaluate
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    episodes: int
+    image_size: int
+    max_steps: int | None
+    epochs: int
+    eval_episodes: int | None
+    overlay: dict
+
+
+FULL = DemoPlan(episodes=80, image_size=64, max_steps=None, epochs=8, eval_episodes=None, overlay={})
+# same path, toy sizes: a minute or two on two cores
+QUICK = DemoPlan(
+    episodes=4, image_size=32, max_steps=6, epochs=1, eval_episodes=2,
+    overlay={"name": "@quick", "width": 32, "observation": {"image_size": 32},
+             "vision_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}}},
+             "audio_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}, "mlp_hidden": 32}},
+             "fusion": {"params": {"heads": 2}}, "head": {"params": {"down_dims": [16, 32], "n_groups": 4}},
+             "training": {"batch_size": 8, "checkpoint_every": 3}},
+)
+
+
+def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = "specs",
+             device: str | None = None, progress: bool = True) -> dict:
+    from ..sim.collect import collect
+
+    plan = QUICK if quick else FULL
+    out = Path(out)
+    specs_dir = Path(specs_dir)
+    spec_file, profile_file = specs_dir / "ours.yaml", specs_dir / "profiles" / "cpu.yaml"
+    for f in (spec_file, profile_file):
+        if not f.is_file():
+            raise FileNotFoundError(f"{f} not found: run the demo from a soundact checkout or pass --specs DIR")
+    timings = {}
+    t0 = time.time()
+    data = out / "demos.zarr"
+    collect(data, plan.episodes, image_size=plan.image_size, seed=0, progress=progress)
+    timings["collect_s"] = time.time() - t0
+
+    raw = apply_profile(read_yaml(spec_file), read_yaml(profile_file))
+    raw = apply_profile(raw, {"training": {"epochs": plan.epochs}})
+    if plan.overlay:
+        raw = apply_profile(raw, plan.overlay)
+    spec = resolve_spec(raw, f"{spec_file} + {profile_file}")
+    t1 = time.time()
+    train(spec, data, out / "policy", device=device, max_steps=plan.max_steps, progress=progress)
+    timings["train_s"] = time.time() - t1
+
+    t2 = time.time()
+    policy = load_policy(out / "policy", device=device or "cpu")
+    report = evaluate(policy, "in_distribution", image_size=plan.image_size, max_episodes=plan.eval_episodes,
+                      device=device or "cpu", progress=progress, autocast_bf16=spec.training.precision == "bf16")
+    timings["eval_s"] = time.time() - t2
+    result = {"spec": spec.name, "episodes": plan.episodes, "sr": report.sr, "psr": report.psr,
+              "eval_episodes": len(report.episodes), **{k: round(v, 1) for k, v in timings.items()},
+              "total_s": round(time.time() - t0, 1)}
+    (out / "demo.json").write_text(json.dumps(result, indent=2))
+    return result
