@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..checkpoint import load_policy
-from ..specs import load_spec
+from ..specs import apply_profile, load_spec, read_yaml, resolve_spec
 from ..train.trainer import train
 from .evaluate import evaluate
 
@@ -65,8 +65,11 @@ def run_matrix(
     device: str | None = None,
     max_steps: int | None = None,
     max_episodes: int | None = None,
+    max_episode_steps: int | None = None,
+    overlay: dict | None = None,
     progress: bool = True,
 ) -> list[dict]:
+    """Train and evaluate what ``rows`` need; ``overlay`` is a further profile (a dict) for tests."""
     rows = rows or TABLE_I
     out = Path(out)
     needed: dict[str, set[str]] = {}
@@ -74,7 +77,7 @@ def run_matrix(
         needed.setdefault(r.spec, set()).add(r.setting)
     scores: dict[tuple[str, str, int], tuple[float, float]] = {}
     for spec_name, settings in needed.items():
-        base = load_spec(Path(specs_dir) / f"{spec_name}.yaml", profile=profile)
+        base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
         for seed in seeds:
             spec = base.model_copy(update={"training": base.training.model_copy(update={"seed": seed})})
             run_dir = out / "runs" / f"{spec_name}-seed{seed}"
@@ -88,7 +91,8 @@ def run_matrix(
                 if not res_file.exists():
                     policy = policy or load_policy(run_dir, device=device or "cpu")
                     report = evaluate(policy, setting, max_episodes=max_episodes, device=device or "cpu",
-                                      image_size=_dataset_image_size(data), progress=progress)
+                                      image_size=_dataset_image_size(data), progress=progress,
+                                      max_episode_steps=max_episode_steps)
                     res_file.write_text(json.dumps(report.to_json(), indent=2))
                 res = json.loads(res_file.read_text())
                 scores[(spec_name, setting, seed)] = (res["sr"], res["psr"])
@@ -103,6 +107,15 @@ def run_matrix(
             "paper_psr": _fmt(r.paper[2], r.paper[3]) if r.paper else "",
         })
     return table
+
+
+def _spec(path: Path, profile, overlay: dict | None):
+    if overlay is None:
+        return load_spec(path, profile=profile)
+    raw = read_yaml(path)
+    if profile is not None:
+        raw = apply_profile(raw, read_yaml(profile))
+    return resolve_spec(apply_profile(raw, overlay), f"{path} (+ profile, overlay)")
 
 
 def _dataset_image_size(data) -> int | None:

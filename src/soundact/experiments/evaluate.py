@@ -67,8 +67,12 @@ def evaluate(
     device: str = "cpu",
     progress: bool = True,
     autocast_bf16: bool = False,
+    max_episode_steps: int | None = None,
 ) -> EvalReport:
-    """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode's wrist view (GIF)."""
+    """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode's wrist view (GIF).
+
+    ``max_episode_steps`` shortens the time limit (tests only: the paper's limit is the env's 280 steps).
+    """
     from ..sim import RingOffEnv
     from ..sim.scenarios import scenario_set
     from ..sim.sounds import FS as SIM_AUDIO_RATE
@@ -78,7 +82,8 @@ def evaluate(
     scenarios = scenario_set(setting)
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
-    env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size)
+    env_kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size, **env_kwargs)
     runner = PolicyRunner(policy, audio_rate=SIM_AUDIO_RATE, n_action_steps=n_action_steps, device=device,
                           autocast_bf16=autocast_bf16)
     report = EvalReport(setting)
