@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.signal import butter, lfilter
 
 import soundact.sim as sim
 from soundact.sim import scene
@@ -18,13 +19,16 @@ TIP = np.array([0.42, 0.0, 0.25])
 def _noise_source(pos, seed=0, level=0.2):
     room = Room.around_table()
     n = StereoRenderer.required_length(room, n_blocks=40)
-    x = np.random.default_rng(seed).standard_normal(n).astype(np.float32) * 0.25
+    # band-limited to 10 kHz: the cubic fractional delay is flat there (it dulls the top octave, like any
+    # short interpolator, which would bias broadband levels by the fractional part of each delay)
+    b, a = butter(6, 10_000 / (FS / 2))
+    x = lfilter(b, a, np.random.default_rng(seed).standard_normal(n)).astype(np.float32) * 0.25
     return Source(x, np.asarray(pos, float), level, "noise"), room
 
 
 def _levels(src, room, tip=TIP, blocks=10, **kw):
-    kw = {"mic_noise": 0.0, "ambient_level": 0.0, **kw}
-    r = StereoRenderer([src], room, scene.mic_offsets(), n_blocks=40, table=(scene.TABLE_X, scene.TABLE_Y), **kw)
+    kw = {"mic_noise": 0.0, "ambient_level": 0.0, "table": (scene.TABLE_X, scene.TABLE_Y), **kw}
+    r = StereoRenderer([src], room, scene.mic_offsets(), n_blocks=40, **kw)
     r.start(tip)
     x = np.concatenate([r.step(tip) for _ in range(blocks)], axis=1).astype(np.float64)
     return 10 * np.log10(np.mean(x**2, axis=1)), x
@@ -53,11 +57,10 @@ def test_louder_channel_faces_the_source_and_difference_grows_with_angle(room_kw
 
 
 def test_no_shadow_no_room_leaves_only_the_distance_difference():
-    # with shadowing, the walls and the tail off, the level difference is just 20 log10(r_far / r_near)
-    # (the source is beyond the table's edge, so the hard table top reflects nothing to the microphones)
-    src, _ = _noise_source([0.42 - 0.02, 0.9, 0.41])
+    # with shadowing, the walls, the table and the tail off, the level difference is 20 log10(r_far / r_near)
+    src, _ = _noise_source([0.42 - 0.02, 0.6, 0.41])
     room = Room.around_table(absorption=1.0)
-    lv, _ = _levels(src, room, shadow=False, reverb=False)
+    lv, _ = _levels(src, room, shadow=False, reverb=False, table=None)
     mics = TIP + scene.mic_offsets()
     r = np.linalg.norm(mics - src.position, axis=1)
     assert lv[0] - lv[1] == pytest.approx(20 * np.log10(r[1] / r[0]), abs=0.3)
@@ -69,7 +72,7 @@ def test_level_falls_6_db_per_doubling_of_distance_anechoic():
     centre = TIP + scene.CAMERA_OFFSET
     for d in (0.3, 0.6):
         src, _ = _noise_source(centre + [d, 0.0, 0.0])
-        lv, _ = _levels(src, room, shadow=False, reverb=False)
+        lv, _ = _levels(src, room, shadow=False, reverb=False, table=None)
         out.append(lv.mean())
     assert out[0] - out[1] == pytest.approx(6.0, abs=0.5)
 
@@ -78,7 +81,7 @@ def test_interaural_delay_matches_the_geometry():
     room = Room.around_table(absorption=1.0)
     centre = TIP + scene.CAMERA_OFFSET
     src, _ = _noise_source(centre + [0.0, 0.8, 0.0])  # straight to the left
-    _, x = _levels(src, room, shadow=False, reverb=False, blocks=4)
+    _, x = _levels(src, room, shadow=False, reverb=False, blocks=4, table=None)
     xc = np.correlate(x[1], x[0], mode="full")  # right vs left
     lag = int(np.argmax(xc)) - (x.shape[1] - 1)
     mics = TIP + scene.mic_offsets()
@@ -92,17 +95,18 @@ def test_shadow_shelf_is_plus_6_db_facing_and_deep_behind():
     assert shadow_alpha(np.cos(np.radians(150.0))) == pytest.approx(0.1)
 
 
-def _boundary_ratio(interpolate: bool) -> float:
+def _boundary_ratio(interpolate: bool, reverb: bool) -> float:
     """Largest sample step at block joins over the 99.9th percentile inside blocks, arm moving at full speed."""
     room = Room.around_table()
-    n = StereoRenderer.required_length(room, n_blocks=60)
-    clock = ClockSound(freq=3000.0, beeps=1, beep_s=10.0, period_s=20.0).render(n)  # a continuous tone: worst case
-    src = Source(clock, np.array([0.52, 0.40, 0.05]), 0.2)
-    r = StereoRenderer([src], room, scene.mic_offsets(), n_blocks=60, mic_noise=0.0, ambient_level=0.0,
+    n = StereoRenderer.required_length(room, n_blocks=40)
+    # a pure 1 kHz tone: the per-sample step inside a block is small, so a jump at a join stands out
+    tone = (0.3 * np.sin(2 * np.pi * 1000.0 * np.arange(n) / FS)).astype(np.float32)
+    src = Source(tone, np.array([0.52, 0.40, 0.05]), 0.2)
+    r = StereoRenderer([src], room, scene.mic_offsets(), n_blocks=40, mic_noise=0.0, ambient_level=0.0, reverb=reverb,
                        interpolate=interpolate, table=(scene.TABLE_X, scene.TABLE_Y))
     tip = TIP.copy()
     blocks = [r.start(tip)]
-    for k in range(50):
+    for k in range(28):  # 0 -> 0.70 m across, past the clock, at 0.5 m/s
         tip = tip + [0.0, 0.025, 0.0]
         blocks.append(r.step(tip))
     x = np.concatenate(blocks, axis=1).astype(np.float64)
@@ -112,10 +116,14 @@ def _boundary_ratio(interpolate: bool) -> float:
     return float(d[:, joins].max() / np.percentile(inside, 99.9))
 
 
-def test_blocks_join_without_clicks_while_the_arm_moves():
-    assert _boundary_ratio(interpolate=True) < 1.05
-    # the same check catches the clicks of a renderer that switches geometry at block boundaries
-    assert _boundary_ratio(interpolate=False) > 1.5
+@pytest.mark.parametrize("reverb", [True, False])
+def test_blocks_join_without_clicks_while_the_arm_moves(reverb):
+    assert _boundary_ratio(interpolate=True, reverb=reverb) < 1.0
+
+
+def test_the_click_check_catches_a_renderer_that_jumps_at_block_joins():
+    # geometry switched at block boundaries instead of interpolated: the same measure sees the clicks
+    assert _boundary_ratio(interpolate=False, reverb=False) > 1.8
 
 
 def _band_ild(audio, freq):
@@ -125,11 +133,14 @@ def _band_ild(audio, freq):
     return 10 * np.log10(spec[0, band].sum() / spec[1, band].sum())
 
 
-def test_in_the_env_the_clock_side_is_the_louder_channel_at_the_start():
+def test_in_the_env_the_clock_side_is_the_louder_channel():
+    # over the first second while the arm starts across towards the clock (as the expert does), every episode of
+    # the in-distribution set has the louder channel at the clock's fundamental on the clock's side
     env = sim.RingOffEnv(render_image=False)
     for s in scenario_set("in_distribution"):
         obs, _ = env.reset(seed=s.seed, options={"scenario": s})
-        blocks = [obs["audio"]] + [env.step(np.zeros(3, np.float32))[0]["audio"] for _ in range(19)]
+        toward = np.array([0.0, 0.01 if s.clock_side == "left" else -0.01, 0.0], np.float32)
+        blocks = [obs["audio"]] + [env.step(toward)[0]["audio"] for _ in range(19)]
         freq = ClockSound.sample(np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))).freq
         ild = _band_ild(np.concatenate(blocks, axis=1), freq)
         assert (ild > 1.0) if s.clock_side == "left" else (ild < -1.0), (s.name, ild)

@@ -20,8 +20,8 @@ def env():
 
 
 def test_gymnasium_env_checker_passes():
-    e = sim.RingOffEnv(image_size=48, render_mode="rgb_array")
-    check_env(e, skip_render_check=False)
+    e = gym.make(sim.ENV_ID, image_size=48, render_mode="rgb_array")  # made through the registry: it has a spec
+    check_env(e.unwrapped, skip_render_check=False)
     e.close()
 
 
@@ -102,7 +102,7 @@ def test_scenario_sets_are_fixed_and_shaped_like_the_paper():
 
 
 def test_clock_starts_out_of_view_in_distribution():
-    e = sim.RingOffEnv(image_size=96)
+    e = sim.RingOffEnv(image_size=96, compute_audio=False)
     for s in scenario_set("in_distribution") + [sample_scenario("in_distribution", i) for i in range(10)]:
         obs, info = e.reset(seed=s.seed, options={"scenario": s})
         img = obs["image"].astype(int)

@@ -11,6 +11,13 @@ import sys
 if sys.platform.startswith("linux"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+# torchvision's native libraries crash the process (segfault) when first loaded after MuJoCo has made an EGL
+# context (seen with Mesa's EGL on a CPU); timm and diffusers load them, so load them before any rendering.
+try:  # noqa: SIM105
+    import torchvision  # noqa: E402, F401
+except ImportError:
+    pass
+
 import gymnasium as _gym  # noqa: E402
 
 from .env import ACTION_NAMES, CONTROL_RATE, MAX_EPISODE_STEPS, STATE_NAMES, RingOffEnv  # noqa: E402

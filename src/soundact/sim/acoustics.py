@@ -29,15 +29,16 @@ SPEED_OF_SOUND = 343.0
 ALPHA_MIN = 0.1
 THETA_MIN_DEG = 150.0
 MIN_DISTANCE = 0.05  # below this the point-source 1/r law is capped
+TAIL_FIELD_HZ = 2000.0  # the tail's spatial decorrelation is set at this frequency's wavelength (17 cm)
 
 
 @dataclass(frozen=True)
 class Room:
     """A shoebox room. ``table_origin`` is where the world origin (the table top's reference point) sits in the room."""
 
-    size: tuple[float, float, float] = (4.0, 3.5, 2.6)
-    table_origin: tuple[float, float, float] = (1.0, 1.75, 0.76)
-    absorption: float = 0.3  # energy absorption coefficient of every wall (0 = mirror, 1 = anechoic)
+    size: tuple[float, float, float] = (6.0, 5.0, 3.0)
+    table_origin: tuple[float, float, float] = (1.0, 2.5, 0.76)
+    absorption: float = 0.35  # energy absorption coefficient of every wall (0 = mirror, 1 = anechoic)
 
     def __post_init__(self):
         size = tuple(float(v) for v in self.size)
@@ -54,7 +55,7 @@ class Room:
         object.__setattr__(self, "absorption", a)
 
     @classmethod
-    def around_table(cls, size=(4.0, 3.5, 2.6), absorption: float = 0.3, table_height: float = 0.76) -> "Room":
+    def around_table(cls, size=(6.0, 5.0, 3.0), absorption: float = 0.35, table_height: float = 0.76) -> "Room":
         """The table stands 1 m from the back wall (behind the robot), centred across the room."""
         size = tuple(float(v) for v in size)
         return cls(size=size, table_origin=(1.0, size[1] / 2 if len(size) > 1 else 0.0, table_height), absorption=absorption)
@@ -135,15 +136,15 @@ def _split_bands(x: np.ndarray, fs: int, body_radius: float) -> np.ndarray:
     return np.stack([lo, x - lo]).astype(np.float32)
 
 
-def _tail_ir(room: Room, fs: int, energy: float, rng: np.random.Generator) -> np.ndarray:
-    """[2, k] diffuse late-reverberation impulse responses (independent per microphone) of total energy ``energy``."""
+def _tail_ir(room: Room, fs: int, energy: float, rng: np.random.Generator, channels: int = 2) -> np.ndarray:
+    """[channels, k] independent diffuse late-reverberation impulse responses, each of total energy ``energy``."""
     rt60 = room.rt60
     mean_free = 4 * room.volume / room.surface / SPEED_OF_SOUND  # s between reflections, on average
     t0 = 2 * mean_free
     n = int((t0 + min(rt60 / 2, 1.0)) * fs)  # to -30 dB: what is left beyond carries 0.1 % of the energy
     t = np.arange(n) / fs
     env = np.exp(-6.91 * t / rt60) * np.clip((t - t0) / 0.004, 0.0, 1.0)
-    h = rng.standard_normal((2, n)) * env
+    h = rng.standard_normal((channels, n)) * env
     h *= np.sqrt(energy / np.sum(h**2, axis=1, keepdims=True))
     return h
 
@@ -211,21 +212,29 @@ class StereoRenderer:
             self._level.append(float(src.level))
         self._paths_arr = np.stack(self._paths) if sources else np.zeros((0, 7, 3))  # [S, 7, 3]
         self._amp = (np.stack(self._refl) * np.array(self._level)[:, None]) if sources else np.zeros((0, 7))
-        # the position-independent beds: diffuse tails of each source and the room tone
-        self._tails = []
+        # the late diffuse tails, one set per source. A diffuse field decorrelates within about half a wavelength,
+        # so each microphone hears its own mixture of four independent tails, weighted by a smooth random field of
+        # its position (two cos/sin pairs: the weights' squares always sum to 1, so the energy stays put). Moving
+        # the arm therefore changes the tail's balance between the channels, as in a real room, instead of
+        # freezing one random bias for the whole episode.
+        self._tails, self._field = [], []
         if reverb and sources:
             # Sabine's diffuse energy at 1 m relative to the direct sound is 16 pi / A; the first-order images
             # carry part of it already, so the tail gets the rest (at least a fifth, the late part)
             diffuse = 16 * math.pi / (room.surface * room.absorption)
             mic_ref = np.asarray(ref_tip, dtype=float) + self.mic_offsets.mean(axis=0)
             d_img = np.linalg.norm(self._paths_arr[:, 1:] - mic_ref, axis=-1)
+            k_field = 2 * math.pi * TAIL_FIELD_HZ / SPEED_OF_SOUND
             for k, src in enumerate(sources):
                 first = float(np.sum((self._refl[k][1:] / np.maximum(d_img[k], MIN_DISTANCE)) ** 2))
                 energy = max(0.2 * diffuse, diffuse - first) * src.level**2
-                h = _tail_ir(room, fs, energy, self.rng)
+                h = _tail_ir(room, fs, energy, self.rng, channels=4)
                 x = np.asarray(src.signal[:need], dtype=np.float32)
-                tail = sps.oaconvolve(x[None], h.astype(np.float32), axes=1)[:, :need]
+                tail = sps.fftconvolve(x[None], h.astype(np.float32), axes=1)[:, :need]
                 self._tails.append(tail.astype(np.float32))
+                dirs = self.rng.standard_normal((2, 3))
+                dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+                self._field.append((k_field * dirs, self.rng.uniform(0, 2 * np.pi, 2)))
         self._ambient = (ambient_level * pink_noise(need, self.rng)) if ambient_level > 0 else None
         self._gain = np.ones(len(sources))  # on/off per source (the clock stops when pressed)
         self._prev: tuple | None = None
@@ -242,8 +251,8 @@ class StereoRenderer:
         return cls.delay_pad(room, fs) + block + n_blocks * block + 8
 
     # -- geometry ---------------------------------------------------------------------------------------------------
-    def _geometry(self, tip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Delays (samples), low-band and high-band gains, each [S, 2, 7], for the microphones at ``tip``."""
+    def _geometry(self, tip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Delays (samples), low-band and high-band gains, each [S, 2, 7], and the microphone positions [2, 3]."""
         mics = np.asarray(tip, dtype=float)[None] + self.mic_offsets  # [2, 3]
         diff = self._paths_arr[:, None] - mics[None, :, None]  # [S, 2, 7, 3]
         r = np.linalg.norm(diff, axis=-1)
@@ -254,7 +263,7 @@ class StereoRenderer:
             g_hi = g * shadow_alpha(cos)
         else:
             g_hi = g
-        return delay, g, g_hi
+        return delay, g, g_hi, mics
 
     # -- rendering --------------------------------------------------------------------------------------------------
     def start(self, tip: np.ndarray) -> np.ndarray:
@@ -280,6 +289,16 @@ class StereoRenderer:
         out = self._render(self._prev, new, g0, self._gain)
         self._prev = new
         return out
+
+    def _tail_mix(self, k: int, mics0: np.ndarray, mics1: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """[2, n] source k's tail at the two microphones, its field phases interpolated across the block."""
+        kvec, phase = self._field[k]
+        th0 = mics0 @ kvec.T + phase  # [2 mics, 2 pairs]
+        th1 = mics1 @ kvec.T + phase
+        th = th0[..., None] + (th1 - th0)[..., None] * u  # [2, 2, n]
+        w = np.stack([np.cos(th[:, 0]), np.sin(th[:, 0]), np.cos(th[:, 1]), np.sin(th[:, 1])], axis=1) / math.sqrt(2)
+        seg = self._tails[k][:, self.offset + self._s0 : self.offset + self._s0 + len(u)]  # [4, n]
+        return np.einsum("mkn,kn->mn", w, seg)
 
     def _render(self, a: tuple, b: tuple, gain0: np.ndarray, gain1: np.ndarray) -> np.ndarray:
         n, s0 = self.block, self._s0
@@ -309,7 +328,7 @@ class StereoRenderer:
             on = gain0[k] + (gain1[k] - gain0[k]) * u
             out += on * np.sum(g_lo * lo + g_hi * hi, axis=1)
             if self._tails:
-                out += on * self._tails[k][:, self.offset + s0 : self.offset + s0 + n]
+                out += on * self._tail_mix(k, a[3], b[3], u)
         if self._ambient is not None:
             out += self._ambient[:, self.offset + s0 : self.offset + s0 + n]
         if self.mic_noise > 0:
