@@ -190,3 +190,15 @@ def test_dataloader_batches(store16):
     batch = next(iter(loader))
     assert batch["image"].shape == (4, 2, 3, 16, 16) and batch["audio"].shape == (4, 2, 8000)
     assert torch.equal(batch["step"], torch.arange(4))
+
+
+@pytest.mark.parametrize("rate, spb", [(48000, 2400), (16000, 800)])
+def test_in_memory_items_equal_the_on_disk_items(tmp_path, rate, spb):
+    store = build(tmp_path / "m.zarr", rate=rate, spb=spb, signal="sine")
+    obs, act = spec(audio_seconds=1.0)
+    disk, mem = ObservationWindows(store, obs, act), ObservationWindows(store, obs, act, in_memory=True)
+    for i in range(0, len(disk), 7):
+        a, b = disk[i], mem[i]
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], atol=2e-6, rtol=0, msg=f"item {i}, {k}")

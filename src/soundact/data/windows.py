@@ -108,6 +108,7 @@ class ObservationWindows(Dataset):
         episodes: Sequence[int] | None = None,
         image_dtype: Literal["float32", "uint8"] = "float32",
         action_pad: Literal["zero", "repeat"] = "zero",
+        in_memory: bool = False,
     ):
         self.store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
         self.obs = observation or ObservationSpec()
@@ -143,6 +144,10 @@ class ObservationWindows(Dataset):
         ).astype(np.int64)
         self._resampler = WindowResampler(st.audio_rate, self.obs.audio_rate)
         self._n_audio = self.obs.audio_samples
+        # in memory: every frame read once, each episode's audio resampled once (equal to the per-window path)
+        self.in_memory = bool(in_memory)
+        self._frames = st.read_steps("image", 0, n) if self.in_memory else None
+        self._audio_cache: dict[int, torch.Tensor] = {}
 
     def _check_compatible(self) -> None:
         st, obs, act = self.store, self.obs, self.act
@@ -196,7 +201,10 @@ class ObservationWindows(Dataset):
 
         obs_steps = np.clip(np.arange(t - n_obs + 1, t + 1), 0, T - 1)
         lo = int(obs_steps[0])
-        frames = self.store.read_steps("image", s0 + lo, s0 + t + 1)[obs_steps - lo]
+        if self._frames is not None:
+            frames = self._frames[s0 + obs_steps]
+        else:
+            frames = self.store.read_steps("image", s0 + lo, s0 + t + 1)[obs_steps - lo]
         image = self._images(frames)
         state = torch.from_numpy(np.ascontiguousarray(self._state[s0 + obs_steps], dtype=np.float32))
 
@@ -239,4 +247,13 @@ class ObservationWindows(Dataset):
         def read(a: int, b: int) -> np.ndarray:
             return self.store.read_audio(a0 + a, a0 + b)[:c]
 
-        return rs.span(read, n, j0, j1).contiguous()
+        if not self.in_memory:
+            return rs.span(read, n, j0, j1).contiguous()
+        whole = self._audio_cache.get(e)
+        if whole is None:
+            whole = self._audio_cache[e] = rs.span(read, n, 0, rs.end_index(n))
+        out = torch.zeros((c, self._n_audio), dtype=torch.float32)
+        lo, hi = max(j0, 0), min(j1, whole.shape[1])
+        if hi > lo:
+            out[:, lo - j0 : hi - j0] = whole[:, lo:hi]
+        return out

@@ -119,6 +119,8 @@ def collect(
     env_kwargs = dict(env_kwargs or {})
     out = Path(out)
     meta = dataset_meta(image_size, seed, setting, env_kwargs)
+    # build the env first: bad options fail before anything is written
+    env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
     if out.exists():
         if out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # an empty folder: start a new store in it
@@ -130,8 +132,8 @@ def collect(
         store = EpisodeStore.create(out, meta)
     start = store.num_episodes
     if start >= episodes:
+        env.close()
         return store
-    env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
     expert = ScriptedExpert()
     bar = None
     if progress:

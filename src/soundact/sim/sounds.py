@@ -9,6 +9,7 @@ synthetic distractors: see :class:`WavLibrary`.
 from __future__ import annotations
 
 import csv
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -284,7 +285,9 @@ def read_wav(path: str | Path, fs: int = FS) -> np.ndarray:
     """A WAV file as float32 mono at ``fs``; errors name the file and what is wrong with it."""
     path = Path(path)
     try:
-        rate, data = wavfile.read(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", wavfile.WavFileWarning)  # unknown chunks (metadata) are harmless
+            rate, data = wavfile.read(path)
     except Exception as exc:  # noqa: BLE001 - scipy raises several types for bad files
         raise ValueError(f"{path}: not a readable WAV file (PCM or float): {exc}") from None
     if data.dtype == np.uint8:

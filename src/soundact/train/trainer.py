@@ -89,7 +89,8 @@ def train(
     t = spec.training
     _seed_everything(t.seed + rank)
 
-    dataset = ObservationWindows(EpisodeStore.open(data), spec.observation, spec.action)
+    store = EpisodeStore.open(data)
+    dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store))
     policy = SoundActPolicy(spec)
     fit_normalizer(policy, dataset)
     policy.to(dev)
@@ -200,6 +201,13 @@ def train(
     if distributed:
         torch.distributed.barrier()
     return TrainResult(run_dir, step, last_loss, time.time() - start, policy)
+
+
+def _fits_in_memory(store: EpisodeStore, limit_bytes: float = 4 * 2**30) -> bool:
+    """Small datasets (every simulated one) are read once into RAM: no per-item decompression."""
+    h, w = store.image_shape or (0, 0)
+    size = store.num_steps * h * w * 3 + store.num_audio_samples * (store.audio_channels or 0) * 4
+    return size < limit_bytes
 
 
 def _drop_rows_after(path: Path, step: int) -> None:
