@@ -31,7 +31,9 @@ def _bench(args) -> int:
 
     if args.steps < 20:
         raise CliError(f"--steps must be at least 20, got {args.steps}")
-    rows = bench.run(steps=args.steps, resets=args.resets)
+    if args.repeats < 1:
+        raise CliError(f"--repeats must be at least 1, got {args.repeats}")
+    rows = bench.run(steps=args.steps, resets=args.resets, repeats=args.repeats)
     bench.write_report(rows, args.steps, Path(args.out), Path(args.plot) if args.plot else None)
     print(bench.table(rows, args.steps))
     print(f"wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
@@ -69,7 +71,8 @@ def add_parser(sub) -> None:
     c.set_defaults(func=_collect)
 
     b = s.add_parser("bench", help="environment steps per second by component; writes a table (and a plot)")
-    b.add_argument("--steps", type=int, default=300, help="steps per configuration (default 300)")
+    b.add_argument("--steps", type=int, default=200, help="steps per configuration and repeat (default 200)")
+    b.add_argument("--repeats", type=int, default=3, help="round-robin repeats; the median is reported (default 3)")
     b.add_argument("--resets", type=int, default=3, help="resets timed per configuration (default 3)")
     b.add_argument("--out", default="bench/sim_speed.md", help="markdown table (default bench/sim_speed.md)")
     b.add_argument("--plot", default="docs/img/sim_speed.png", help="bar chart PNG ('' for none)")

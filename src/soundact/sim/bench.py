@@ -55,24 +55,31 @@ def measure(kwargs: dict, setting: str, steps: int, resets: int) -> dict:
     return {"steps_per_s": sps, "reset_ms": 1000 * t_reset, "episode_steps_per_s": episode}
 
 
-def run(steps: int = 300, resets: int = 3, configs=CONFIGS, log=print) -> list[dict]:
+def run(steps: int = 200, resets: int = 3, repeats: int = 3, configs=CONFIGS, log=print) -> list[dict]:
+    """Round-robin over the configurations ``repeats`` times (so a burst of load hits all alike); medians."""
+    runs: dict[str, list[dict]] = {label: [] for label, _, _ in configs}
+    for rep in range(repeats):
+        for label, kwargs, setting in configs:
+            r = measure(kwargs, setting, steps, resets)
+            runs[label].append(r)
+            log(f"[{rep + 1}/{repeats}] {label:40s} {r['steps_per_s']:8.1f} steps/s   reset {r['reset_ms']:6.1f} ms")
     rows = []
-    for label, kwargs, setting in configs:
-        r = measure(kwargs, setting, steps, resets)
-        r["label"] = label
-        rows.append(r)
-        log(f"{label:40s} {r['steps_per_s']:8.1f} steps/s   reset {r['reset_ms']:6.1f} ms")
+    for label, rs in runs.items():
+        sps = [r["steps_per_s"] for r in rs]
+        row = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        row.update(label=label, min=min(sps), max=max(sps), repeats=len(rs))
+        rows.append(row)
     return rows
 
 
 def table(rows: list[dict], steps: int) -> str:
     lines = [
-        "| configuration | steps/s | x real time (20/s) | reset (ms) | steps/s over a 280-step episode incl. reset |",
-        "| --- | ---: | ---: | ---: | ---: |",
+        "| configuration | steps/s (median) | range over repeats | x real time (20/s) | reset (ms) | steps/s over a 280-step episode incl. reset |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['label']} | {r['steps_per_s']:.0f} | {r['steps_per_s'] / CONTROL_RATE:.1f} | {r['reset_ms']:.0f} | "
+            f"| {r['label']} | {r['steps_per_s']:.0f} | {r['min']:.0f}-{r['max']:.0f} | {r['steps_per_s'] / CONTROL_RATE:.1f} | {r['reset_ms']:.0f} | "
             f"{r['episode_steps_per_s']:.0f} |"
         )
     return "\n".join(lines)
@@ -84,7 +91,7 @@ def write_report(rows: list[dict], steps: int, out_md: Path, out_png: Path | Non
     head = (
         "# Simulator speed\n\n"
         "Written by `soundact sim bench`. Each row runs "
-        f"{steps} steps of the same back-and-forth sweep (every step moves the arm, so the audio geometry changes "
+        f"{steps} steps ({rows[0]['repeats']} repeats, round-robin over the rows, median reported) of the same back-and-forth sweep (every step moves the arm, so the audio geometry changes "
         "every block); reset is timed separately and averaged. All rows ran one after another in one process, so "
         "compare them with each other, not with other machines.\n\n"
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores visible, Python {platform.python_version()}, "

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict
 from typing import Any
 
 import gymnasium as gym
@@ -270,7 +268,3 @@ class RingOffEnv(gym.Env):
             "clock_in_view": self.clock_in_view(),
         }
 
-
-def scenario_dict(s: Scenario) -> dict:
-    """A JSON-friendly form of a scenario (for episode info in datasets)."""
-    return asdict(s)

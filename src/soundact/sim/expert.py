@@ -71,7 +71,8 @@ class ScriptedExpert:
             self._pause -= 1
             return self._out(a, max_step)
 
-        if not self._seen and u.clock_in_view(margin_px=8):
+        # judged on the nominal 224 px image, so that the expert acts the same whatever size the env renders
+        if not self._seen and scene.clock_in_view(tip, u.scenario.clock_xy, margin_px=8, image_size=224):
             self._seen = True
             self._hold = self.hesitate
         if self._seen and self._hold > 0:

@@ -90,9 +90,13 @@ def level_sweep(clock_xy=(0.52, 0.40), y_range=(-0.30, 0.75), speed: float = 0.0
     kern = np.ones(k) / k
     el = np.convolve(e[:, 0], kern, "same")
     er = np.convolve(e[:, 1], kern, "same")
+    level = 20 * np.log10(np.maximum(rms, 1e-9))
+    # the beeps come and go: show the loudest block of the last 0.5 s, the level a listener would report
+    peak = np.stack([level[max(0, i - k + 1) : i + 1].max(axis=0) for i in range(len(level))])
     return {
         "y": np.array(ys),
-        "level_db": 20 * np.log10(np.maximum(rms, 1e-9)),
+        "level_db": level,
+        "peak_db": peak,
         "band_ild_db": 10 * np.log10(np.maximum(el, 1e-20) / np.maximum(er, 1e-20)),
         "clock_y": clock_xy[1],
         "freq": freq,
@@ -103,10 +107,13 @@ def levels_figure(out: Path) -> Path:
     plt = _plt()
     r = level_sweep()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
-    a1.plot(r["y"], r["level_db"][:, 0], color="#1f77b4", lw=1, label="left mic (channel 0)")
-    a1.plot(r["y"], r["level_db"][:, 1], color="#d62728", lw=1, label="right mic (channel 1)")
+    a1.plot(r["y"], r["level_db"][:, 0], color="#1f77b4", lw=0.5, alpha=0.35)
+    a1.plot(r["y"], r["level_db"][:, 1], color="#d62728", lw=0.5, alpha=0.35)
+    a1.plot(r["y"], r["peak_db"][:, 0], color="#1f77b4", lw=1.6, label="left mic (channel 0)")
+    a1.plot(r["y"], r["peak_db"][:, 1], color="#d62728", lw=1.6, label="right mic (channel 1)")
     a1.axvline(r["clock_y"], color="k", ls=":", label="arm directly over the clock")
-    a1.set_ylabel("level per 50 ms block (dBFS)")
+    a1.set_ylabel("level (dBFS): 50 ms blocks (thin),\nloudest block of last 0.5 s (bold)", fontsize=8)
+    a1.set_ylim(-45, -5)
     a1.legend(fontsize=8, loc="lower right")
     a1.set_title("arm sweeping right-to-left past a ringing clock (clock at y = 0.40 m)", fontsize=10)
     a2.plot(r["y"], r["band_ild_db"], color="k", lw=1.2)

@@ -155,7 +155,7 @@ def check_region(region) -> tuple[tuple[float, float], tuple[float, float]]:
         raise ValueError(f"clock_region needs x_min < x_max and 0 < abs_y_min < abs_y_max, got {region!r}")
     for x in (x0, x1):
         for y in (y0, y1, -y0, -y1):
-            _check_on_table((x, y), scene.CLOCK_HALF, f"clock_region corner")
+            _check_on_table((x, y), scene.CLOCK_HALF, f"clock_region {region!r}: its corner")
     return (x0, x1), (y0, y1)
 
 

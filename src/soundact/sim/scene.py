@@ -210,6 +210,16 @@ def _clock_geoms(prefix: str) -> str:
       <geom name="{prefix}_foot_l" type="box" size="0.03 0.008 0.004" pos="0 {hy - 0.01} -0.002" rgba="0.2 0.2 0.25 1"/>"""
 
 
+def _look_at(pos, target) -> str:
+    """MuJoCo ``xyaxes`` for a camera at ``pos`` looking at ``target`` with the world's z up."""
+    f = np.asarray(target, float) - np.asarray(pos, float)
+    f /= np.linalg.norm(f)
+    x = np.cross(f, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(x, f)
+    return " ".join(f"{v:.5f}" for v in np.concatenate([x, y]))
+
+
 def build_xml() -> str:
     """The scene with fixed slots for the clock, the decoy and the clutter; a reset moves and recolours them."""
     cam_r = camera_rotation()
@@ -251,7 +261,7 @@ def build_xml() -> str:
     <light name="top" pos="0.4 0 2.0" dir="0 0 -1" castshadow="false" diffuse="0.5 0.5 0.5"/>
     <geom name="floor" type="plane" size="4 4 0.1" pos="0 0 {-TABLE_HEIGHT}" material="floor"/>
     <geom name="table" type="box" size="{hx} {hy} {TABLE_THICKNESS / 2}" pos="{tx} 0 {-TABLE_THICKNESS / 2}" material="table"/>
-    <camera name="overview" pos="-0.55 0 0.95" xyaxes="0 -1 0 0.75 0 0.66" fovy="60"/>
+    <camera name="overview" pos="-0.25 -0.95 0.75" xyaxes="{_look_at((-0.25, -0.95, 0.75), (0.45, 0.05, 0.0))}" fovy="50"/>
     <body name="ee" mocap="true" pos="0.45 0 0.25">
       <geom name="tip" type="sphere" size="{TIP_RADIUS}" rgba="0.15 0.15 0.15 1"/>
       <geom name="finger" type="capsule" fromto="0 0 {TIP_RADIUS} 0 0 {cz - 0.02}" size="0.005" rgba="0.7 0.7 0.72 1"/>
