@@ -55,6 +55,14 @@ def load_weights(
     sd = read_state_dict(path)
     if convert is not None:
         sd = convert(sd, module)
+    own = module.state_dict()
+    wrong = [k for k in own.keys() & sd.keys() if own[k].shape != sd[k].shape]
+    if wrong:
+        k = sorted(wrong)[0]
+        raise WeightsError(
+            f"{what}: weights file {str(path)!r} does not fit the architecture: {len(wrong)} tensors have other "
+            f"shapes (e.g. {k}: model {list(own[k].shape)}, file {list(sd[k].shape)})"
+        )
     result = module.load_state_dict(sd, strict=False)
     if strict and (result.missing_keys or result.unexpected_keys):
         raise WeightsError(
