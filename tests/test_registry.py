@@ -121,3 +121,13 @@ def test_components_cli_lists_kinds_origins_and_defaults(capsys):
     assert "stft_magnitude  [soundact==" in out
     assert "stft.n_fft: int = 512" in out
     assert "soundact.audio_encoders" in out
+
+
+def test_the_component_reference_page_is_up_to_date(capsys):
+    from helpers import ROOT
+    from soundact.cli import main
+
+    assert main(["components", "--builtin", "--markdown"]) == 0
+    generated = capsys.readouterr().out
+    page = (ROOT / "docs" / "components.md").read_text()
+    assert page == generated, "docs/components.md is stale: soundact components --builtin --markdown > docs/components.md"

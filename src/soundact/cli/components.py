@@ -69,6 +69,8 @@ def markdown(entries: list[dict], kinds: list[str]) -> str:
 def run(args) -> int:
     kinds = [args.kind] if args.kind else list(KINDS)
     entries = describe_all(kinds)
+    if args.builtin:
+        entries = [e for e in entries if e["origin"].startswith("soundact==")]
     if args.markdown:
         print(markdown(entries, kinds))
         return 0
@@ -101,4 +103,5 @@ def add_parser(sub) -> None:
     out = p.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="machine-readable output")
     out.add_argument("--markdown", action="store_true", help="the reference page (docs/components.md)")
+    p.add_argument("--builtin", action="store_true", help="only the components soundact itself ships")
     p.set_defaults(func=run)
