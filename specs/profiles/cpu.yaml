@@ -13,5 +13,12 @@ audio_encoder:
 fusion:
   params: {depth: 1, heads: 4}
 head:
-  params: {down_dims: [64, 128, 256]}
-training: {batch_size: 32, epochs: 20, warmup_steps: 50, precision: bf16}
+  # predicting the clean trajectory ("sample") picks up the conditioning in far fewer steps than predicting the
+  # noise; measured on the simulator, see docs/results.md
+  params: {down_dims: [64, 128, 256], prediction_type: sample}
+augmentations:
+  # milder distractor noise (SNR 5..20 dB rather than -5..15): with a few minutes of training the full level
+  # drowns the level-difference cue before the policy has learned it
+  spatial_noise: {level_range: [5.0, 20.0]}
+  background_noise: {level_range: [5.0, 20.0]}
+training: {batch_size: 32, epochs: 20, lr: 1.0e-3, warmup_steps: 20, precision: bf16}

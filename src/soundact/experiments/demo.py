@@ -28,7 +28,7 @@ class DemoPlan:
     overlay: dict
 
 
-FULL = DemoPlan(episodes=80, image_size=64, max_steps=None, epochs=8, eval_episodes=None, overlay={})
+FULL = DemoPlan(episodes=80, image_size=64, max_steps=None, epochs=9, eval_episodes=None, overlay={})
 # same path, toy sizes: a minute or two on two cores
 QUICK = DemoPlan(
     episodes=4, image_size=32, max_steps=6, epochs=1, eval_episodes=2,
