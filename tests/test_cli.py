@@ -1,0 +1,48 @@
+"""The command line: user errors end in one clear line and exit status 2, never a traceback."""
+
+from __future__ import annotations
+
+import pytest
+
+from helpers import CPU_PROFILE, SPECS
+from soundact.cli import main
+
+
+def test_train_on_a_missing_dataset_names_it(tmp_path, capsys):
+    missing = tmp_path / "nowhere.zarr"
+    code = main(["train", str(SPECS / "ours.yaml"), "--profile", str(CPU_PROFILE), "--data", str(missing),
+                 "--out", str(tmp_path / "run"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "soundact train: error:" in err and "nowhere.zarr" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_on_a_folder_that_is_not_a_dataset(tmp_path, capsys):
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "zarr.json").write_text("{not json")
+    code = main(["train", str(SPECS / "ours.yaml"), "--data", str(junk), "--out", str(tmp_path / "run")])
+    assert code == 2 and "junk" in capsys.readouterr().err
+
+
+def test_eval_of_a_file_that_is_not_a_checkpoint(tmp_path, capsys):
+    bogus = tmp_path / "model.safetensors"
+    bogus.write_bytes(b"\x00" * 16)
+    assert main(["eval", str(bogus)]) == 2
+    assert "not a readable safetensors file" in capsys.readouterr().err
+
+
+def test_an_invalid_spec_to_train_is_reported_with_its_path(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((SPECS / "ours.yaml").read_text().replace("depth: 2", "dpeth: 2"))
+    assert main(["train", str(bad), "--data", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "fusion.params.dpeth" in err
+
+
+@pytest.mark.parametrize("argv", [["components", "--kind", "nope"], ["spec"], []])
+def test_usage_errors_exit_2(argv):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
