@@ -62,7 +62,7 @@ def test_resuming_with_another_spec_is_refused(dataset, tmp_path):
     run = tmp_path / "run"
     train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
     with pytest.raises(ValueError, match="different spec"):
-        train(tiny_spec("audio_only", lr=1e-3), dataset, run, max_steps=2, progress=False)
+        train(tiny_spec("audio_only", lr=5e-4), dataset, run, max_steps=2, progress=False)
 
 
 def test_a_checkpoint_whose_spec_does_not_match_its_weights_is_refused(dataset, tmp_path):
