@@ -1,0 +1,42 @@
+"""Train ``specs/ours.yaml`` + the CPU profile + an overlay for N steps, then evaluate in distribution.
+
+The exploratory runs behind docs/results.md ("what the diffusion head needs on a CPU budget"):
+
+    python bench/probe_config.py NAME '{"head": {"name": "mlp", "params": {}}}' 800 --data runs/demo/demos.zarr
+
+The overlay is a profile (JSON) applied after the CPU profile; results print as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from soundact.checkpoint import load_policy
+from soundact.experiments.evaluate import evaluate
+from soundact.specs import apply_profile, read_yaml, resolve_spec
+from soundact.train.trainer import train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("name")
+    ap.add_argument("overlay", help="JSON profile applied after specs/profiles/cpu.yaml")
+    ap.add_argument("steps", type=int)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--out", default="runs/probe")
+    a = ap.parse_args()
+    raw = apply_profile(read_yaml(ROOT / "specs/ours.yaml"), read_yaml(ROOT / "specs/profiles/cpu.yaml"))
+    spec = resolve_spec(apply_profile(raw, json.loads(a.overlay)), a.name)
+    run = Path(a.out) / a.name
+    result = train(spec, a.data, run, max_steps=a.steps, progress=False)
+    report = evaluate(load_policy(run), "in_distribution", image_size=64, progress=False, autocast_bf16=True)
+    print(f"{a.name}: {result.steps} steps, loss {result.final_loss:.4f}, {result.seconds:.0f} s; "
+          f"SR {report.sr:.2f} PSR {report.psr:.2f}; episode steps {[e.steps for e in report.episodes]}")
+
+
+if __name__ == "__main__":
+    main()
