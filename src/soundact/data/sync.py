@@ -32,7 +32,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from .store import DatasetError, EpisodeStore
+from .store import DatasetError, Episode, EpisodeStore
 
 #: ManiWAV's measured latencies (seconds), a starting point for a similar rig; measure your own.
 MANIWAV_LATENCY = {"video": 0.17, "audio": 0.23, "pose": 0.0, "gripper": 0.0}
@@ -98,16 +98,8 @@ class SyncedEpisode:
     info: dict = field(default_factory=dict)
 
     def arrays(self) -> dict[str, Any]:
-        """Keyword arguments for :meth:`EpisodeStore.append_episode`."""
-        return dict(
-            image=self.image,
-            state=self.state,
-            action=self.action,
-            timestamp=self.timestamp,
-            audio=self.audio,
-            audio_index=self.audio_index,
-            info=dict(self.info),
-        )
+        """Keyword arguments for :meth:`EpisodeStore.append_episode` (the same fields as a stored Episode)."""
+        return Episode.arrays(self)  # type: ignore[arg-type]
 
     def append_to(self, store: EpisodeStore) -> int:
         if store.audio_rate != self.audio_rate:
