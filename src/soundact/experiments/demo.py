@@ -41,7 +41,9 @@ QUICK = DemoPlan(
 
 
 def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = "specs",
-             device: str | None = None, progress: bool = True) -> dict:
+             device: str | None = None, progress: bool = True, head: str | None = None) -> dict:
+    """``head`` swaps the action head by registered name (``mlp``: the regression head, which learns the audio
+    cue in far fewer steps than the diffusion head on a CPU budget; see docs/results.md)."""
     from ..sim.collect import collect
 
     plan = QUICK if quick else FULL
@@ -59,6 +61,8 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
 
     raw = apply_profile(read_yaml(spec_file), read_yaml(profile_file))
     raw = apply_profile(raw, {"training": {"epochs": plan.epochs}})
+    if head is not None:
+        raw = apply_profile(raw, {"name": f"+{head}", "head": {"name": head, "params": {}}})
     if plan.overlay:
         raw = apply_profile(raw, plan.overlay)
     spec = resolve_spec(raw, f"{spec_file} + {profile_file}")
