@@ -8,25 +8,22 @@ lives inside the policy (so it is saved in every checkpoint), as in Diffusion Po
 from __future__ import annotations
 
 import torch
-from pydantic import ValidationError
 from torch import nn
 
 from .normalizer import Normalizer
 from .registry import get_component
-from .specs import ComponentSpec, PolicySpec, SpecError, _explain
+from .specs import ComponentSpec, PolicySpec, SpecError, validate_params
 
 VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
 
 
 def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> nn.Module:
     """Build one component; a problem with its params or sizes is a SpecError naming ``path``."""
-    cls = get_component(kind, cs.name)
+    params, problems = validate_params(kind, cs, path)
+    if problems:
+        raise SpecError(f"{kind} {cs.name!r}", problems)
     try:
-        params = cls.Params.model_validate(cs.params)
-    except ValidationError as exc:
-        raise SpecError(f"{kind} {cs.name!r}", [_explain(e, cls.Params, f"{path}.params") for e in exc.errors()])
-    try:
-        return cls(params, **context)
+        return get_component(kind, cs.name)(params, **context)
     except ValueError as exc:
         raise SpecError(f"{kind} {cs.name!r}", [(path, str(exc))]) from None
 

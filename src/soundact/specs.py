@@ -143,7 +143,7 @@ def _walk_model(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
-def _explain(err: dict, model: type[BaseModel], prefix: str) -> tuple[str, str]:
+def explain_error(err: dict, model: type[BaseModel], prefix: str) -> tuple[str, str]:
     loc = tuple(err["loc"])
     path = ".".join(str(p) for p in (prefix.split(".") if prefix else []) + list(loc))
     if err["type"] == "extra_forbidden":
@@ -170,7 +170,7 @@ def validate_params(kind: str, cs: ComponentSpec, path: str) -> tuple[BaseModel 
     try:
         return cls.Params.model_validate(cs.params), []
     except ValidationError as exc:
-        return None, [_explain(e, cls.Params, f"{path}.params") for e in exc.errors()]
+        return None, [explain_error(e, cls.Params, f"{path}.params") for e in exc.errors()]
 
 
 def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
@@ -180,7 +180,7 @@ def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
     try:
         spec = PolicySpec.model_validate(data)
     except ValidationError as exc:
-        raise SpecError(source, [_explain(e, PolicySpec, "") for e in exc.errors()]) from None
+        raise SpecError(source, [explain_error(e, PolicySpec, "") for e in exc.errors()]) from None
     problems: list[tuple[str, str]] = []
     resolved = spec.model_dump()
     for kind, path, cs in spec.components():

@@ -53,11 +53,6 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": torch.from_numpy(np.random.get_state()[1].astype(np.int64)),
-            "python": torch.tensor(random.getstate()[1], dtype=torch.int64)}
-
-
 def fit_normalizer(policy: SoundActPolicy, dataset: ObservationWindows) -> None:
     policy.normalizer.fit({k: torch.from_numpy(v) for k, v in dataset.lowdim_arrays().items()})
 
@@ -140,7 +135,7 @@ def train(
         save_train_state(state_path, {
             "spec": dump_spec(spec), "step": step, "model": policy.state_dict(),
             "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
-            "ema": {k: v for k, v in ema.state_dict().items()}, "rng": {"torch": torch.get_rng_state()},
+            "ema": ema.state_dict(), "rng": {"torch": torch.get_rng_state()},
         })
         ema.store(params)
         ema.copy_to(params)
