@@ -58,3 +58,45 @@ def test_expert_moves_across_first_and_goes_the_right_way(env):
         sign = 1 if s.clock_side == "left" else -1
         assert sign * a[:, 1].sum() > 0.05
         assert np.abs(a[:, 0]).sum() < 0.5 * np.abs(a[:, 1]).sum()
+
+
+@pytest.fixture(scope="module")
+def audio_env():
+    e = sim.RingOffEnv(render_image=False)
+    yield e
+    e.close()
+
+
+def _db(audio) -> float:
+    return 10 * np.log10(float(np.mean(np.asarray(audio, dtype=np.float64) ** 2)) + 1e-20)
+
+
+def test_clock_onset_step_is_the_first_observation_with_a_beep(audio_env):
+    onsets = []
+    for seed in range(12):
+        obs, _ = audio_env.reset(seed=seed, options={"scenario": sample_training_scenario(seed)})
+        k = audio_env.unwrapped.clock_onset_step
+        onsets.append(k)
+        levels = [_db(obs["audio"])]
+        for _ in range(k + 1):
+            obs, *_ = audio_env.step(np.zeros(3))
+            levels.append(_db(obs["audio"]))
+        # before the onset: only the room's hum and the microphones' noise; at it, the clock, far above them
+        assert all(v < -50 for v in levels[:k]), (seed, k, levels)
+        assert levels[k] > -40, (seed, k, levels)
+    assert max(onsets) > 0 and min(onsets) == 0  # some episodes start in a silent gap, some mid-beep
+
+
+def test_expert_does_not_move_before_it_could_have_heard_the_clock(audio_env):
+    waited = 0
+    for seed in range(12):
+        s = sample_training_scenario(seed)
+        _, steps, _ = run_episode(audio_env, ScriptedExpert(), seed=seed, options={"scenario": s}, record=True)
+        k = audio_env.unwrapped.clock_onset_step
+        before = np.stack([a for _, a in steps[:k]]) if k else np.zeros((0, 3))
+        # a settling hand (about 1 mm a step), not the cruise (40..70 % of the arm's step limit)
+        assert np.abs(before).max(initial=0.0) < 0.25 * audio_env.unwrapped.max_step, (seed, k)
+        after = np.stack([a for _, a in steps[k : k + 14]])
+        assert (1 if s.clock_side == "left" else -1) * after[:, 1].sum() > 0.05, (seed, k)
+        waited += k > 0
+    assert waited > 0

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import scene
-from .acoustics import Room, Source, StereoRenderer
+from .acoustics import SPEED_OF_SOUND, Room, Source, StereoRenderer
 from .scenarios import SETTINGS, Scenario, check_region, sample_scenario
 from .sounds import FS, ClockSound, WavLibrary, synthesise
 
@@ -128,6 +128,13 @@ class RingOffEnv(gym.Env):
     def steps(self) -> int:
         return self._steps
 
+    @property
+    def clock_onset_step(self) -> int:
+        """Privileged: the first step whose observation carries the clock's sound (0 = already in the reset
+        observation). The clock beeps in groups with silent gaps, so an episode can start in a gap; a listener
+        cannot know the side before this step, and the scripted expert does not move before it either."""
+        return self._clock_onset_step
+
     def clock_in_view(self, xy=None, margin_px: float = 0.0) -> bool:
         return scene.clock_in_view(self._tip, self.scenario.clock_xy if xy is None else xy, margin_px, self.image_size)
 
@@ -207,6 +214,7 @@ class RingOffEnv(gym.Env):
         self._obstacles = scene.Obstacles.build(s.clock_xy, s.decoy_xy, s.clutter)
         self._scene.configure(s.clock_xy, s.decoy_xy, s.clutter)
         self._scene.set_tip(self._tip)
+        self._clock_onset_step = 0
         if self.compute_audio:
             self._renderer = self._build_audio(s)
 
@@ -216,6 +224,7 @@ class RingOffEnv(gym.Env):
         rng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))
         clock = ClockSound.sample(rng).render(need, FS)
         clock_pos = np.array([s.clock_xy[0], s.clock_xy[1], scene.SOUND_HEIGHT])
+        self._clock_onset_step = self._onset_step(clock, clock_pos, s.ee_start, need)
         level = CLOCK_LEVEL * 10 ** (s.clock_level_db / 20)
         sources = [Source(clock, clock_pos, level, "clock")]
         for i, d in enumerate(s.distractors):
@@ -235,6 +244,18 @@ class RingOffEnv(gym.Env):
             shadow=self.shadow, mic_noise=self.mic_noise, ambient_level=self.ambient_level, rng=noise_rng,
             ref_tip=s.ee_start, table=(scene.TABLE_X, scene.TABLE_Y),
         )
+
+    def _onset_step(self, clock: np.ndarray, clock_pos: np.ndarray, tip, need: int) -> int:
+        # output sample s reads the source at offset + s - delay (StereoRenderer's time base); observation k >= 1
+        # holds samples [(k - 1) * BLOCK, k * BLOCK), observation 0 the block before the start
+        loud = np.flatnonzero(np.abs(clock) > 0.05 * float(np.max(np.abs(clock))))
+        if len(loud) == 0:
+            return 0
+        offset = StereoRenderer.delay_pad(self.room, FS) + BLOCK
+        mics = np.asarray(tip, dtype=float)[None] + self._mic_offsets
+        delay = float(np.min(np.linalg.norm(mics - clock_pos, axis=1))) * FS / SPEED_OF_SOUND
+        s_on = int(loud[0]) - offset + delay
+        return max(0, int(np.floor(s_on / BLOCK)) + 1)
 
     def _audio_start(self) -> np.ndarray:
         if self._renderer is None:

@@ -1,6 +1,8 @@
 """A scripted demonstrator with privileged state, varied the way a teleoperator varies.
 
-It knows where the ringing clock is but behaves like someone who has only heard it: it first moves across towards
+It knows where the ringing clock is but behaves like someone who has only heard it: it stays put until the clock's
+first beep reaches the microphones (an episode can start in a silent gap of the alarm's pattern, and nobody can tell
+the side before hearing anything), then, after its reaction time, it first moves across towards
 the sound, mostly sideways, and only commits to the clock's depth once the clock is in the wrist camera's view
 (then it may hesitate a moment); it approaches above the red tag and presses down. Per episode it draws a cruise
 speed, a cruise height, a reaction time and an aim point on the tag; per step its velocity carries smooth
@@ -58,7 +60,8 @@ class ScriptedExpert:
         r = self._rng
         a = np.zeros(3)
 
-        if u.steps < self.reaction:
+        # the reaction time counts from the first beep the microphones pick up
+        if u.steps < getattr(u, "clock_onset_step", 0) + self.reaction:
             if self.noise:
                 a[:2] = r.normal(0.0, 0.001, 2)  # the operator's hand settling on the controls
             return self._out(a, max_step)
