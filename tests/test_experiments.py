@@ -73,4 +73,5 @@ def test_demo_quick_runs_the_whole_path(tmp_path):
     assert result["eval_episodes"] == 2 and 0.0 <= result["sr"] <= 1.0
     saved = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert saved["sr"] == result["sr"]
+    assert len(saved["outcomes"]) == 2 and saved["sr"] == sum(o["success"] for o in saved["outcomes"]) / 2
     assert (tmp_path / "demo" / "policy" / "model.safetensors").is_file()

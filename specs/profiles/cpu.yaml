@@ -13,8 +13,8 @@ audio_encoder:
 fusion:
   params: {depth: 1, heads: 4}
 head:
-  # predicting the clean trajectory ("sample") picks up the conditioning in far fewer steps than predicting the
-  # noise; measured on the simulator, see docs/results.md
+  # predicting the clean trajectory ("sample") picked up the conditioning in fewer steps than predicting the
+  # noise in early probes on the simulator (docs/results.md); the demo's 0.9 was measured with it
   params: {down_dims: [64, 128, 256], prediction_type: sample}
 augmentations:
   # milder distractor noise (SNR 5..20 dB rather than -5..15): with a few minutes of training the full level

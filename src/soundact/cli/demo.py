@@ -11,6 +11,9 @@ def run(args) -> int:
     print(f"{r['spec']}: in-distribution SR {r['sr']:.2f}  PSR {r['psr']:.2f}  over {r['eval_episodes']} episodes "
           f"(collect {r['collect_s']:.0f} s, train {r['train_s']:.0f} s, eval {r['eval_s']:.0f} s; "
           f"total {r['total_s']:.0f} s)")
+    missed = [o["scenario"] for o in r["outcomes"] if not o["success"]]
+    if missed:
+        print(f"missed: {', '.join(missed)}")
     return 0
 
 

@@ -42,8 +42,7 @@ QUICK = DemoPlan(
 
 def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = "specs",
              device: str | None = None, progress: bool = True, head: str | None = None) -> dict:
-    """``head`` swaps the action head by registered name (``mlp``: the regression head, which learns the audio
-    cue in far fewer steps than the diffusion head on a CPU budget; see docs/results.md)."""
+    """``head`` swaps the action head by registered name (``mlp``: a regression head, for comparison)."""
     from ..sim.collect import collect
 
     plan = QUICK if quick else FULL
@@ -77,6 +76,8 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
     timings["eval_s"] = time.time() - t2
     result = {"spec": spec.name, "episodes": plan.episodes, "sr": report.sr, "psr": report.psr,
               "eval_episodes": len(report.episodes), **{k: round(v, 1) for k, v in timings.items()},
-              "total_s": round(time.time() - t0, 1)}
+              "total_s": round(time.time() - t0, 1),
+              # per episode, so a miss can be looked at (soundact eval --video replays one)
+              "outcomes": report.to_json()["episodes"]}
     (out / "demo.json").write_text(json.dumps(result, indent=2))
     return result
