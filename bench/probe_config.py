@@ -21,19 +21,29 @@ from soundact.train.trainer import train
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def probe_parser(doc: str) -> argparse.ArgumentParser:
+    """The arguments every probe takes: a run name, a JSON overlay, a step budget and the dataset."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("name")
     ap.add_argument("overlay", help="JSON profile applied after specs/profiles/cpu.yaml")
     ap.add_argument("steps", type=int)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", default="runs/probe")
-    a = ap.parse_args()
+    return ap
+
+
+def train_probe(a: argparse.Namespace):
+    """Train ours + the CPU profile + the overlay for ``a.steps`` (a finished run resumes at no cost)."""
     raw = apply_profile(read_yaml(ROOT / "specs/ours.yaml"), read_yaml(ROOT / "specs/profiles/cpu.yaml"))
     spec = resolve_spec(apply_profile(raw, json.loads(a.overlay)), a.name)
     run = Path(a.out) / a.name
-    result = train(spec, a.data, run, max_steps=a.steps, progress=False)
-    report = evaluate(load_policy(run), "in_distribution", image_size=64, progress=False, autocast_bf16=True)
+    return train(spec, a.data, run, max_steps=a.steps, progress=False), load_policy(run)
+
+
+def main() -> None:
+    a = probe_parser(__doc__).parse_args()
+    result, policy = train_probe(a)
+    report = evaluate(policy, "in_distribution", image_size=64, progress=False, autocast_bf16=True)
     print(f"{a.name}: {result.steps} steps, loss {result.final_loss:.4f}, {result.seconds:.0f} s; "
           f"SR {report.sr:.2f} PSR {report.psr:.2f}; episode steps {[e.steps for e in report.episodes]}")
 

@@ -11,19 +11,11 @@ episodes (e.g. from the images) instead of reading the sound.
 
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
-
 import torch
+from probe_config import probe_parser, train_probe  # bench/ is the script's folder, so on sys.path
 
-from soundact.checkpoint import load_policy
 from soundact.data.store import EpisodeStore
 from soundact.data.windows import ObservationWindows
-from soundact.specs import apply_profile, read_yaml, resolve_spec
-from soundact.train.trainer import train
-
-ROOT = Path(__file__).resolve().parents[1]
 PROBE_STEPS = (2, 4, 6)  # steps after the onset
 
 
@@ -53,20 +45,11 @@ def side_accuracy(policy, store_path: str, max_episodes: int = 40) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("name")
-    ap.add_argument("overlay", help="JSON profile applied after specs/profiles/cpu.yaml")
-    ap.add_argument("steps", type=int)
-    ap.add_argument("--data", required=True)
+    ap = probe_parser(__doc__)
     ap.add_argument("--heldout", required=True)
-    ap.add_argument("--out", default="runs/probe")
     ap.add_argument("--eval", action="store_true", help="also run the closed-loop in-distribution evaluation")
     a = ap.parse_args()
-    raw = apply_profile(read_yaml(ROOT / "specs/ours.yaml"), read_yaml(ROOT / "specs/profiles/cpu.yaml"))
-    spec = resolve_spec(apply_profile(raw, json.loads(a.overlay)), a.name)
-    run = Path(a.out) / a.name
-    result = train(spec, a.data, run, max_steps=a.steps, progress=False)
-    policy = load_policy(run)
+    result, policy = train_probe(a)
     line = (f"{a.name}: {result.steps} steps, {result.seconds:.0f} s; side accuracy train "
             f"{side_accuracy(policy, a.data)} held-out {side_accuracy(policy, a.heldout)}")
     if a.eval:
