@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from helpers import CPU_PROFILE, SPECS
+from helpers import CPU_PROFILE, ROOT, SPECS
 from soundact.specs import SpecError, apply_profile, dump_spec, load_spec, read_yaml, resolve_spec
 
 TABLE_I = ["ours", "vision_only", "audio_only", "av_mono", "log_mel", "mag_phase_4ch",
@@ -196,3 +196,46 @@ def test_spec_cli_validate_and_show(capsys, tmp_path):
     assert main(["spec", "show", str(SPECS / "ours.yaml"), "--profile", str(CPU_PROFILE)]) == 0
     shown = yaml.safe_load(capsys.readouterr().out)
     assert shown["name"] == "ours@cpu" and shown["vision_encoder"]["name"] == "resnet18"
+
+
+# -- the built-in specs ----------------------------------------------------------------------------------------------
+def test_builtin_names_load_the_shipped_files():
+    from soundact.specs import BUILTIN_SPECS, builtin_names
+
+    assert SPECS.resolve() == BUILTIN_SPECS.resolve()  # the checkout's specs/ is the packaged folder
+    assert "ours" in builtin_names() and builtin_names(profiles=True) == ["cpu"]
+    assert dump_spec(load_spec("ours", profile="cpu")) == dump_spec(load_spec(SPECS / "ours.yaml", CPU_PROFILE))
+
+
+def test_unknown_builtin_name_lists_the_known_ones(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no file of that name here either
+    with pytest.raises(SpecError) as err:
+        load_spec("ourz")
+    assert "ourz" in str(err.value) and "vision_only" in str(err.value)
+    with pytest.raises(SpecError, match="built-in profile name.*cpu"):
+        load_spec("ours", profile="gpu")
+
+
+def test_a_file_of_that_name_wins_over_the_builtin(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    mine = yaml.safe_load((SPECS / "ours.yaml").read_text())
+    mine["name"] = "mine"
+    (tmp_path / "ours").write_text(yaml.safe_dump(mine))
+    assert load_spec("ours").name == "mine"
+
+
+@pytest.mark.slow
+def test_the_wheel_ships_every_builtin_spec(tmp_path):
+    import subprocess
+    import sys
+    import zipfile
+
+    from soundact.specs import BUILTIN_SPECS
+
+
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w",
+                    str(tmp_path), str(ROOT)], check=True, timeout=300)
+    (wheel,) = tmp_path.glob("soundact-*.whl")
+    shipped = {n for n in zipfile.ZipFile(wheel).namelist() if n.startswith("soundact/spec_files/")}
+    want = {f"soundact/spec_files/{p.relative_to(BUILTIN_SPECS).as_posix()}" for p in BUILTIN_SPECS.rglob("*.yaml")}
+    assert len(want) >= 10 and shipped == want

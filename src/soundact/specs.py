@@ -259,11 +259,35 @@ def read_yaml(path: str | Path) -> dict:
     return data
 
 
+# the Table I specs and the profiles, shipped inside the package (a checkout's specs/ links here)
+BUILTIN_SPECS = Path(__file__).resolve().parent / "spec_files"
+
+
+def builtin_names(profiles: bool = False) -> list[str]:
+    folder = BUILTIN_SPECS / "profiles" if profiles else BUILTIN_SPECS
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def find_spec_file(ref: str | Path, *, profile: bool = False) -> Path:
+    """``ref`` as a path if that file exists, else the built-in spec (or profile) of that name: ``ours``, ``cpu``."""
+    p = Path(ref)
+    if p.is_file() or p.exists() or p.suffix or p.parent != Path("."):
+        return p  # a path: read_yaml says what is wrong with it, if anything
+    builtin = (BUILTIN_SPECS / "profiles" if profile else BUILTIN_SPECS) / f"{p.name}.yaml"
+    if builtin.is_file():
+        return builtin
+    kind = "profile" if profile else "spec"
+    raise SpecError(str(p), [("", f"file not found, and not a built-in {kind} name "
+                                  f"(built-in: {', '.join(builtin_names(profile))})")])
+
+
 def load_spec(path: str | Path, profile: str | Path | None = None) -> PolicySpec:
-    """Read, overlay ``profile`` (a YAML path) and resolve a spec file."""
+    """Read, overlay ``profile`` and resolve a spec. Each is a YAML path or a built-in name (``ours``, ``cpu``)."""
+    path = find_spec_file(path)
     data = read_yaml(path)
     source = str(path)
     if profile is not None:
+        profile = find_spec_file(profile, profile=True)
         data = apply_profile(data, read_yaml(profile))
         source = f"{path} (with profile {profile})"
     return resolve_spec(data, source)

@@ -7,9 +7,10 @@ from pathlib import Path
 
 def run(args) -> int:
     from ..experiments.ablate import TABLE_I, run_matrix, write_table
+    from ..specs import BUILTIN_SPECS
 
     rows = [r for r in TABLE_I if not args.only or r.spec in args.only]
-    table = run_matrix(args.data, args.out, specs_dir=args.specs, profile=args.profile,
+    table = run_matrix(args.data, args.out, specs_dir=args.specs or BUILTIN_SPECS, profile=args.profile,
                        seeds=tuple(range(args.seeds)), rows=rows, device=args.device, max_steps=args.max_steps,
                        max_episodes=args.episodes, progress=not args.no_progress)
     paths = write_table(table, Path(args.out))
@@ -22,8 +23,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("ablate", help="run the ablation matrix of Table I (resumable)")
     p.add_argument("--data", required=True, help="episode dataset to train on")
     p.add_argument("--out", default="runs/ablation", help="folder for runs, table and plot")
-    p.add_argument("--specs", default="specs", help="folder of the Table I spec files")
-    p.add_argument("--profile", help="profile overlaid on every spec (specs/profiles/cpu.yaml on a CPU)")
+    p.add_argument("--specs", help="folder of the Table I spec files (default: the built-in ones)")
+    p.add_argument("--profile", help="profile overlaid on every spec: a YAML path or a built-in name (cpu on a CPU)")
     p.add_argument("--seeds", type=int, default=3, help="training seeds per spec (the paper: 3)")
     p.add_argument("--only", nargs="+", help="only rows of these spec names")
     p.add_argument("--max-steps", type=int, help="cap optimizer steps per run")

@@ -43,7 +43,7 @@ def add_parser(sub) -> None:
     s = p.add_subparsers(dest="spec_command", required=True)
     v = s.add_parser("validate", help="check spec files (every component and parameter)")
     v.add_argument("files", nargs="+")
-    v.add_argument("--profile", help="a profile YAML overlaid on each spec (e.g. specs/profiles/cpu.yaml)")
+    v.add_argument("--profile", help="a profile overlaid on each spec: a YAML path or a built-in name (cpu)")
     v.add_argument("--build", action="store_true", help="also build each model (slower)")
     v.set_defaults(func=validate)
     sh = s.add_parser("show", help="print the fully resolved spec, every default filled in")

@@ -30,10 +30,10 @@ def run(args) -> int:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train a spec on an episode dataset (resumes an interrupted run)")
-    p.add_argument("spec", help="spec YAML")
+    p.add_argument("spec", help="spec YAML, or a built-in spec name (ours, vision_only, ...)")
     p.add_argument("--data", required=True, help="episode dataset (zarr folder)")
     p.add_argument("--out", help="run folder (default runs/<spec name>); an existing one is resumed")
-    p.add_argument("--profile", help="profile YAML overlaid on the spec (e.g. specs/profiles/cpu.yaml)")
+    p.add_argument("--profile", help="profile overlaid on the spec: a YAML path or a built-in name (cpu)")
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--seed", type=int)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..checkpoint import load_policy
-from ..specs import apply_profile, load_spec, read_yaml, resolve_spec
+from ..specs import BUILTIN_SPECS, apply_profile, find_spec_file, load_spec, read_yaml, resolve_spec
 from ..train.trainer import train
 from .evaluate import evaluate
 
@@ -58,7 +58,7 @@ def run_matrix(
     data: str | Path,
     out: str | Path,
     *,
-    specs_dir: str | Path = "specs",
+    specs_dir: str | Path = BUILTIN_SPECS,
     profile: str | Path | None = None,
     seeds: tuple[int, ...] = (0, 1, 2),
     rows: list[Row] | None = None,
@@ -114,7 +114,7 @@ def _spec(path: Path, profile, overlay: dict | None):
         return load_spec(path, profile=profile)
     raw = read_yaml(path)
     if profile is not None:
-        raw = apply_profile(raw, read_yaml(profile))
+        raw = apply_profile(raw, read_yaml(find_spec_file(profile, profile=True)))
     return resolve_spec(apply_profile(raw, overlay), f"{path} (+ profile, overlay)")
 
 

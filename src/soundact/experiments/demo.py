@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..checkpoint import load_policy
-from ..specs import apply_profile, read_yaml, resolve_spec
+from ..specs import BUILTIN_SPECS, apply_profile, read_yaml, resolve_spec
 from ..train.trainer import train
 from .evaluate import evaluate
 
@@ -40,7 +40,7 @@ QUICK = DemoPlan(
 )
 
 
-def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = "specs",
+def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = BUILTIN_SPECS,
              device: str | None = None, progress: bool = True, head: str | None = None) -> dict:
     """``head`` swaps the action head by registered name (``mlp``: a regression head, for comparison)."""
     from ..sim.collect import collect
@@ -51,7 +51,7 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
     spec_file, profile_file = specs_dir / "ours.yaml", specs_dir / "profiles" / "cpu.yaml"
     for f in (spec_file, profile_file):
         if not f.is_file():
-            raise FileNotFoundError(f"{f} not found: run the demo from a soundact checkout or pass --specs DIR")
+            raise FileNotFoundError(f"{f} not found: --specs must be a folder holding ours.yaml and profiles/cpu.yaml")
     timings = {}
     t0 = time.time()
     data = out / "demos.zarr"
