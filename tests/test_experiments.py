@@ -44,6 +44,12 @@ def test_evaluation_is_deterministic_and_counts_episodes(sim_data, tmp_path):
     assert (tmp_path / "ep.gif").stat().st_size > 0
     with pytest.raises(ValueError, match="unknown evaluation setting 'moon'"):
         evaluate(policy, "moon")
+    # a caller's own scenarios replace the setting's fixed list
+    from soundact.sim.scenarios import sample_training_scenario
+
+    mine = [sample_training_scenario(seed) for seed in (101, 102, 103)]
+    c = evaluate(policy, "in_distribution", image_size=32, max_episode_steps=5, progress=False, scenarios=mine)
+    assert [e.seed for e in c.episodes] == [101, 102, 103]
 
 
 def test_the_matrix_writes_its_table_and_skips_finished_work(sim_data, tmp_path):

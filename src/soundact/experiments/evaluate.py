@@ -68,10 +68,13 @@ def evaluate(
     progress: bool = True,
     autocast_bf16: bool = False,
     max_episode_steps: int | None = None,
+    scenarios: list | None = None,
 ) -> EvalReport:
     """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode's wrist view (GIF).
 
     ``max_episode_steps`` shortens the time limit (tests only: the paper's limit is the env's 280 steps).
+    ``scenarios`` replaces the setting's fixed list (e.g. more episodes drawn like the training ones, for a
+    tighter estimate than the paper's ten); the setting still names the report and configures the env.
     """
     from ..sim import RingOffEnv
     from ..sim.scenarios import scenario_set
@@ -79,7 +82,7 @@ def evaluate(
 
     if setting not in SETTINGS:
         raise ValueError(f"unknown evaluation setting {setting!r}; settings: {', '.join(SETTINGS)}")
-    scenarios = scenario_set(setting)
+    scenarios = scenario_set(setting) if scenarios is None else list(scenarios)
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
     env_kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}

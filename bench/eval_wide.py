@@ -1,0 +1,50 @@
+"""Evaluate a checkpoint on more episodes than a setting's ten: fresh scenarios drawn like the training ones.
+
+The paper's in-distribution setting is ten fixed episodes, so its SR moves in steps of 0.1 and a single miss is
+the difference between 0.9 and 0.8. This draws N scenarios from the training distribution with seeds the demo
+never used (from 100000 on) and prints SR / PSR with a 95 % Wilson interval, per side.
+
+    python bench/eval_wide.py runs/demo/policy --episodes 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from soundact.checkpoint import load_policy
+from soundact.experiments.evaluate import evaluate
+from soundact.sim.scenarios import sample_training_scenario
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return float("nan"), float("nan")
+    p = k / n
+    mid = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint")
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--first-seed", type=int, default=100_000)
+    a = ap.parse_args()
+    policy = load_policy(a.checkpoint)
+    scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
+    report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False,
+                      autocast_bf16=policy.spec.training.precision == "bf16")
+    n = len(report.episodes)
+    for label, key in (("SR", "success"), ("PSR", "precise_success")):
+        k = sum(getattr(e, key) for e in report.episodes)
+        lo, hi = wilson(k, n)
+        print(f"{label} {k / n:.2f} ({k}/{n}; 95 % interval {lo:.2f}-{hi:.2f})")
+    for side in ("left", "right"):
+        eps = [e for s, e in zip(scenarios, report.episodes) if s.clock_side == side]
+        print(f"  {side}: SR {sum(e.success for e in eps)}/{len(eps)}")
+
+
+if __name__ == "__main__":
+    main()
