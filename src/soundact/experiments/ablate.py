@@ -147,6 +147,12 @@ def write_table(table: list[dict], out: str | Path, title: str = "Table I on the
     return paths
 
 
+def _mean_std(text: str) -> tuple[float, float]:
+    """"0.27 ± 0.21" -> (0.27, 0.21)."""
+    mean, _, std = str(text).partition("±")
+    return float(mean), float(std or 0.0)
+
+
 def _plot(table: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -158,11 +164,18 @@ def _plot(table: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(max(8, 0.7 * len(table)), 4.5))
     ax.bar(x - 0.2, [r["sr_mean"] for r in table], 0.4, yerr=[r["sr_std"] for r in table], capsize=3, label="SR")
     ax.bar(x + 0.2, [r["psr_mean"] for r in table], 0.4, yerr=[r["psr_std"] for r in table], capsize=3, label="PSR")
+    # the paper's figures as black markers over the bars, where the row has them
+    for dx, key, marker in ((-0.2, "paper_sr", "D"), (0.2, "paper_psr", "o")):
+        pts = [(i, *_mean_std(r[key])) for i, r in enumerate(table) if r[key]]
+        if pts:
+            i, m, sd = map(np.array, zip(*pts))
+            ax.errorbar(i + dx, m, yerr=sd, fmt=marker, color="black", markersize=4, capsize=2, linewidth=0.8,
+                        label=f"{key.split('_')[1].upper()} (paper)")
     ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=8)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.22)  # room for the legend above the bars
     ax.set_ylabel("rate")
-    ax.legend()
-    ax.set_title("Table I on the simulator (mean ± std over seeds)")
+    ax.legend(fontsize=8, ncol=4, loc="upper center")
+    ax.set_title("Table I on the simulator (bars: ours, mean ± std over seeds; markers: the paper)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
