@@ -16,6 +16,7 @@ from probe_config import probe_parser, train_probe  # bench/ is the script's fol
 
 from soundact.data.store import EpisodeStore
 from soundact.data.windows import ObservationWindows
+
 PROBE_STEPS = (2, 4, 6)  # steps after the onset
 
 

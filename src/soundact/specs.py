@@ -271,7 +271,7 @@ def builtin_names(profiles: bool = False) -> list[str]:
 def find_spec_file(ref: str | Path, *, profile: bool = False) -> Path:
     """``ref`` as a path if that file exists, else the built-in spec (or profile) of that name: ``ours``, ``cpu``."""
     p = Path(ref)
-    if p.is_file() or p.exists() or p.suffix or p.parent != Path("."):
+    if p.exists() or p.suffix or p.parent != Path("."):
         return p  # a path: read_yaml says what is wrong with it, if anything
     builtin = (BUILTIN_SPECS / "profiles" if profile else BUILTIN_SPECS) / f"{p.name}.yaml"
     if builtin.is_file():

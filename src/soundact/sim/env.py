@@ -224,7 +224,7 @@ class RingOffEnv(gym.Env):
         rng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))
         clock = ClockSound.sample(rng).render(need, FS)
         clock_pos = np.array([s.clock_xy[0], s.clock_xy[1], scene.SOUND_HEIGHT])
-        self._clock_onset_step = self._onset_step(clock, clock_pos, s.ee_start, need)
+        self._clock_onset_step = self._onset_step(clock, clock_pos, s.ee_start)
         level = CLOCK_LEVEL * 10 ** (s.clock_level_db / 20)
         sources = [Source(clock, clock_pos, level, "clock")]
         for i, d in enumerate(s.distractors):
@@ -245,7 +245,7 @@ class RingOffEnv(gym.Env):
             ref_tip=s.ee_start, table=(scene.TABLE_X, scene.TABLE_Y),
         )
 
-    def _onset_step(self, clock: np.ndarray, clock_pos: np.ndarray, tip, need: int) -> int:
+    def _onset_step(self, clock: np.ndarray, clock_pos: np.ndarray, tip) -> int:
         # output sample s reads the source at offset + s - delay (StereoRenderer's time base); observation k >= 1
         # holds samples [(k - 1) * BLOCK, k * BLOCK), observation 0 the block before the start
         loud = np.flatnonzero(np.abs(clock) > 0.05 * float(np.max(np.abs(clock))))

@@ -61,7 +61,7 @@ class ScriptedExpert:
         a = np.zeros(3)
 
         # the reaction time counts from the first beep the microphones pick up
-        if u.steps < getattr(u, "clock_onset_step", 0) + self.reaction:
+        if u.steps < u.clock_onset_step + self.reaction:
             if self.noise:
                 a[:2] = r.normal(0.0, 0.001, 2)  # the operator's hand settling on the controls
             return self._out(a, max_step)
