@@ -18,6 +18,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from .errors import SoundactError
 from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
 
 MODEL_FILE = "model.safetensors"
@@ -25,8 +26,8 @@ STATE_FILE = "train_state.pt"
 FORMAT = "soundact-policy/1"
 
 
-class CheckpointError(ValueError):
-    pass
+class CheckpointError(SoundactError, ValueError):
+    """A checkpoint or training state that cannot be used; the message names the file and what is wrong."""
 
 
 def _atomic(path: Path, write) -> None:

@@ -17,8 +17,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from .errors import SoundactError
 
-class NormalizerError(ValueError):
+
+class NormalizerError(SoundactError, ValueError):
     pass
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .errors import SoundactError
 from .normalizer import Normalizer
 from .registry import get_component
 from .specs import ComponentSpec, PolicySpec, SpecError, validate_params
@@ -28,7 +29,7 @@ def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> nn.Mo
         raise SpecError(f"{kind} {cs.name!r}", [(path, str(exc))]) from None
 
 
-class ObservationError(ValueError):
+class ObservationError(SoundactError, ValueError):
     """An observation batch that does not fit the policy's spec."""
 
 

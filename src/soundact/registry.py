@@ -22,6 +22,8 @@ from typing import Any, Callable, Iterator
 
 from pydantic import BaseModel
 
+from .errors import SoundactError
+
 #: component kind -> entry-point group
 KINDS: dict[str, str] = {
     "audio_encoder": "soundact.audio_encoders",
@@ -32,7 +34,7 @@ KINDS: dict[str, str] = {
 }
 
 
-class RegistryError(LookupError):
+class RegistryError(SoundactError, LookupError):
     """Base class of every registry failure."""
 
 

@@ -18,6 +18,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .errors import SoundactError
 from .registry import RegistryError, get_component
 
 
@@ -72,7 +73,9 @@ class TrainingSpec(StrictModel):
     grad_clip: float = Field(1.0, gt=0)
     ema_power: float = Field(0.75, gt=0)
     ema_max_decay: float = Field(0.9999, ge=0, le=1)
-    precision: Literal["fp32", "bf16"] = "fp32"
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "auto", description="auto: bf16 where the device runs it natively (CUDA bf16, CPU AMX/AVX512-BF16), else fp32"
+    )
     seed: int = 0
     checkpoint_every: int = Field(500, ge=1, description="optimizer steps between checkpoints")
 
@@ -108,7 +111,7 @@ class PolicySpec(StrictModel):
 
 
 # ---------------------------------------------------------------------------------------------------
-class SpecError(ValueError):
+class SpecError(SoundactError, ValueError):
     """A spec that cannot be used. ``problems`` is a list of (field path, message)."""
 
     def __init__(self, source: str, problems: list[tuple[str, str]]):

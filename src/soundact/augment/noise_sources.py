@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
+from ..errors import SoundactError
 from ..specs import StrictModel
 
 #: every clip a source returns is scaled to this RMS (-20 dBFS) unless told otherwise, so that a gain
@@ -40,7 +41,7 @@ SynthKind = Literal["tone", "beep", "babble", "clicks", "chords"]
 SYNTH_KINDS: tuple[str, ...] = ("tone", "beep", "babble", "clicks", "chords")
 
 
-class NoiseSourceError(ValueError):
+class NoiseSourceError(SoundactError, ValueError):
     """A noise source that cannot be built or read."""
 
 

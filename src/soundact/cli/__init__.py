@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from ..errors import SoundactError
+
 # modules under soundact.cli, each contributing sub-commands
 COMMAND_MODULES = [
     "components",
@@ -18,7 +20,7 @@ COMMAND_MODULES = [
 ]
 
 
-class CliError(Exception):
+class CliError(SoundactError):
     """An error the user can fix; printed without a traceback."""
 
 
@@ -33,13 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..registry import RegistryError
-    from ..specs import SpecError
-
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (CliError, SpecError, RegistryError, FileNotFoundError) as exc:
+    # every deliberate error is a SoundactError (a missing input file too); anything else is a bug: traceback
+    except (SoundactError, FileNotFoundError) as exc:
         print(f"soundact {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

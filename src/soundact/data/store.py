@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import SoundactError
+
 FORMAT = "soundact-episodes"
 VERSION = 1
 
@@ -43,7 +45,7 @@ _AUDIO_CHUNK = 1 << 16
 _REQUIRED_META = ("control_rate", "audio_rate")
 
 
-class DatasetError(ValueError):
+class DatasetError(SoundactError, ValueError):
     """A dataset that cannot be read or an episode that cannot be written; the message says where and why."""
 
 

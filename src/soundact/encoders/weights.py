@@ -13,10 +13,12 @@ from typing import Callable
 import torch
 from torch import nn
 
+from ..errors import SoundactError
+
 log = logging.getLogger(__name__)
 
 
-class WeightsError(ValueError):
+class WeightsError(SoundactError, ValueError):
     pass
 
 

@@ -12,8 +12,10 @@ import numpy as np
 import torch
 import torchaudio
 
+from ..errors import SoundactError
 
-class AudioInputError(ValueError):
+
+class AudioInputError(SoundactError, ValueError):
     pass
 
 

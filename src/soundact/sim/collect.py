@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import SoundactError
 from . import scene
 from .env import ACTION_NAMES, BLOCK, CONTROL_RATE, STATE_NAMES, RingOffEnv
 from .expert import ScriptedExpert, run_episode
@@ -24,7 +25,7 @@ FORMAT_KEY = "sim"
 MAX_ATTEMPTS = 3  # expert retries (new style, same scenario) before an episode is kept as a failure
 
 
-class CollectError(ValueError):
+class CollectError(SoundactError, ValueError):
     """The output folder cannot be used for this collection; the message says why."""
 
 

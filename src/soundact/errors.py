@@ -1,0 +1,15 @@
+"""The root of every error soundact raises on purpose: ``except soundact.SoundactError`` catches them all.
+
+Each kind also keeps the builtin base it had before (``SpecError`` is still a ``ValueError``, ``RegistryError``
+a ``LookupError``), so code written against those keeps working. The ``soundact`` command prints a
+``SoundactError``'s message without a traceback; any other exception is a bug and keeps its traceback.
+This module imports nothing, so every other module can import it.
+"""
+
+from __future__ import annotations
+
+__all__ = ["SoundactError"]
+
+
+class SoundactError(Exception):
+    """Bad input or state the user can fix; the message says what was wrong and where (file, field, value)."""
