@@ -34,8 +34,7 @@ def main() -> None:
     a = ap.parse_args()
     policy = load_policy(a.checkpoint)
     scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
-    report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False,
-                      autocast_bf16=policy.spec.training.precision == "bf16")
+    report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
     n = len(report.episodes)
     for label, key in (("SR", "success"), ("PSR", "precise_success")):
         k = sum(getattr(e, key) for e in report.episodes)

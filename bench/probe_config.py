@@ -43,7 +43,7 @@ def train_probe(a: argparse.Namespace):
 def main() -> None:
     a = probe_parser(__doc__).parse_args()
     result, policy = train_probe(a)
-    report = evaluate(policy, "in_distribution", image_size=64, progress=False, autocast_bf16=True)
+    report = evaluate(policy, "in_distribution", image_size=64, progress=False)
     print(f"{a.name}: {result.steps} steps, loss {result.final_loss:.4f}, {result.seconds:.0f} s; "
           f"SR {report.sr:.2f} PSR {report.psr:.2f}; episode steps {[e.steps for e in report.episodes]}")
 

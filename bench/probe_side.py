@@ -55,7 +55,7 @@ def main() -> None:
             f"{side_accuracy(policy, a.data)} held-out {side_accuracy(policy, a.heldout)}")
     if a.eval:
         from soundact.experiments.evaluate import evaluate
-        report = evaluate(policy, "in_distribution", image_size=64, progress=False, autocast_bf16=True)
+        report = evaluate(policy, "in_distribution", image_size=64, progress=False)
         line += f"; SR {report.sr:.2f} PSR {report.psr:.2f}"
     print(line, flush=True)
 

@@ -19,7 +19,7 @@ def run(args) -> int:
     for setting in settings:
         report = evaluate(policy, setting, image_size=args.image_size, n_action_steps=args.n_action_steps,
                           max_episodes=args.episodes, video=args.video if setting == settings[0] else None,
-                          device=args.device, progress=not args.no_progress)
+                          device=args.device, progress=not args.no_progress, precision=args.precision)
         print(f"{setting}: SR {report.sr:.2f}  PSR {report.psr:.2f}  ({len(report.episodes)} episodes)")
         if args.out:
             Path(args.out).mkdir(parents=True, exist_ok=True)
@@ -39,5 +39,8 @@ def add_parser(sub) -> None:
     p.add_argument("--video", help="save the first episode's wrist view as a GIF here")
     p.add_argument("--out", help="folder for eval-<setting>.json reports")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
+                   help="inference precision (default: fp32 for an fp32-trained policy, else what this device "
+                        "runs natively)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)

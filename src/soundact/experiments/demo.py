@@ -72,7 +72,7 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
     t2 = time.time()
     policy = load_policy(out / "policy", device=device or "cpu")
     report = evaluate(policy, "in_distribution", image_size=plan.image_size, max_episodes=plan.eval_episodes,
-                      device=device or "cpu", progress=progress, autocast_bf16=spec.training.precision == "bf16")
+                      device=device or "cpu", progress=progress)
     timings["eval_s"] = time.time() - t2
     result = {"spec": spec.name, "episodes": plan.episodes, "sr": report.sr, "psr": report.psr,
               "eval_episodes": len(report.episodes), **{k: round(v, 1) for k, v in timings.items()},

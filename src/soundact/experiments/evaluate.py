@@ -7,13 +7,17 @@ always compared on the same episodes. The policy runs through :class:`PolicyRunn
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from ..precision import inference_precision
 from ..runtime.runner import PolicyRunner
+
+log = logging.getLogger(__name__)
 
 SETTINGS = ("in_distribution", "unseen_distractors", "clutter_decoy", "random_init")
 
@@ -66,7 +70,7 @@ def evaluate(
     video: str | Path | None = None,
     device: str = "cpu",
     progress: bool = True,
-    autocast_bf16: bool = False,
+    precision: str | None = None,
     max_episode_steps: int | None = None,
     scenarios: list | None = None,
 ) -> EvalReport:
@@ -86,9 +90,11 @@ def evaluate(
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
     env_kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    choice = inference_precision(policy.spec.training.precision, device, precision)
+    log.info("eval %s: %s", setting, choice.describe())
     env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size, **env_kwargs)
     runner = PolicyRunner(policy, audio_rate=SIM_AUDIO_RATE, n_action_steps=n_action_steps, device=device,
-                          autocast_bf16=autocast_bf16)
+                          autocast_bf16=choice.bf16)
     report = EvalReport(setting)
     try:
         for i, sc in enumerate(tqdm(scenarios, desc=f"eval {setting}", disable=not progress, unit="ep")):

@@ -1,7 +1,7 @@
 """Behaviour cloning of a spec on an episode dataset.
 
 AdamW, a cosine schedule with warm-up and an EMA of the weights (diffusers' implementations, as Diffusion
-Policy and ManiWAV use), gradient clipping, bf16 autocast where the spec asks for it, a CSV loss log, and
+Policy and ManiWAV use), gradient clipping, bf16 autocast where the spec's precision resolves to it (``auto``: where the device runs bf16 natively), a CSV loss log, and
 atomic checkpoints every ``checkpoint_every`` steps. The data order is a seeded permutation per epoch, so a
 resumed run sees exactly the batches the interrupted one would have. Under ``torchrun`` each process takes
 its share of every batch permutation and the model is wrapped in DistributedDataParallel (gloo on CPU,
@@ -27,6 +27,7 @@ from ..checkpoint import MODEL_FILE, STATE_FILE, load_train_state, save_policy, 
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..policy import SoundActPolicy
+from ..precision import choose_precision
 from ..specs import PolicySpec, dump_spec
 
 log = logging.getLogger(__name__)
@@ -81,6 +82,15 @@ def train(
     if distributed and not torch.distributed.is_initialized():
         torch.distributed.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
     run_dir = Path(run_dir)
+    # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
+    choice = choose_precision(spec.training.precision, dev)
+    if rank == 0:
+        log.info("%s", choice.describe())
+        if progress:
+            print(choice.describe())
+    if choice.precision != spec.training.precision:
+        spec = spec.model_copy(deep=True)
+        spec.training.precision = choice.precision
     t = spec.training
     _seed_everything(t.seed + rank)
 
@@ -127,7 +137,7 @@ def train(
         model = torch.nn.parallel.DistributedDataParallel(
             policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
         )
-    use_bf16 = t.precision == "bf16"
+    use_bf16 = choice.bf16
 
     def checkpoint() -> None:
         if rank != 0:

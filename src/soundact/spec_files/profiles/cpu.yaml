@@ -21,4 +21,4 @@ augmentations:
   # drowns the level-difference cue before the policy has learned it
   spatial_noise: {level_range: [5.0, 20.0]}
   background_noise: {level_range: [5.0, 20.0]}
-training: {batch_size: 32, epochs: 20, lr: 1.0e-3, warmup_steps: 20, precision: bf16}
+training: {batch_size: 32, epochs: 20, lr: 1.0e-3, warmup_steps: 20, precision: auto}

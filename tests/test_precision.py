@@ -1,0 +1,83 @@
+"""precision: auto picks bf16 only where the hardware runs it natively; the choice is recorded with the run."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import yaml
+
+from helpers import synthetic_store, tiny_spec
+from soundact import precision as prec
+from soundact.train.trainer import train
+
+AMX = {"avx2": True, "avx512": True, "amx_tile": True, "amx_bf16": True}
+AVX512_BF16 = {"avx2": True, "avx512": True, "avx512_bf16": True}
+AVX2_ONLY = {"avx2": True, "avx512": False, "avx512_bf16": False, "amx_tile": False, "amx_bf16": False}
+
+
+@pytest.mark.parametrize("features, expected", [(AMX, "bf16"), (AVX512_BF16, "bf16"), (AVX2_ONLY, "fp32"), ({}, "fp32")])
+def test_auto_follows_the_cpu_capability(features, expected):
+    choice = prec.choose_precision("auto", "cpu", features=features)
+    assert choice.precision == expected
+    assert choice.requested == "auto"
+    assert choice.reason  # the printed line says why
+
+
+def test_explicit_fp32_is_kept_even_where_bf16_is_native():
+    assert prec.choose_precision("fp32", "cpu", features=AMX).precision == "fp32"
+
+
+def test_explicit_bf16_on_an_emulating_cpu_is_honoured_and_warned_once(caplog):
+    prec._warned.clear()
+    with caplog.at_level(logging.WARNING, logger="soundact.precision"):
+        first = prec.choose_precision("bf16", "cpu", features=AVX2_ONLY)
+        prec.choose_precision("bf16", "cpu", features=AVX2_ONLY)
+    assert first.precision == "bf16"
+    warnings = [r for r in caplog.records if "emulated" in r.getMessage()]
+    assert len(warnings) == 1
+
+
+def test_explicit_bf16_on_a_native_cpu_does_not_warn(caplog):
+    prec._warned.clear()
+    with caplog.at_level(logging.WARNING, logger="soundact.precision"):
+        assert prec.choose_precision("bf16", "cpu", features=AMX).bf16
+    assert not caplog.records
+
+
+def test_unknown_request_is_an_error():
+    with pytest.raises(ValueError, match="precision must be one of"):
+        prec.choose_precision("fp16", "cpu")
+
+
+@pytest.mark.parametrize("trained, features, expected", [
+    ("fp32", AMX, "fp32"),        # an fp32 policy stays fp32
+    ("bf16", AVX2_ONLY, "fp32"),  # a bf16 checkpoint from an AMX machine is not run emulated
+    ("bf16", AMX, "bf16"),
+    ("auto", AMX, "bf16"),
+])
+def test_inference_precision(monkeypatch, trained, features, expected):
+    monkeypatch.setattr(prec, "cpu_features", lambda: features)
+    assert prec.inference_precision(trained, "cpu").precision == expected
+
+
+def test_inference_override_wins(monkeypatch):
+    monkeypatch.setattr(prec, "cpu_features", lambda: AMX)
+    assert prec.inference_precision("auto", "cpu", override="fp32").precision == "fp32"
+
+
+def test_the_shipped_cpu_profile_asks_for_auto():
+    assert tiny_spec("ours", precision="auto").training.precision == "auto"
+    from helpers import CPU_PROFILE
+    assert yaml.safe_load(CPU_PROFILE.read_text())["training"]["precision"] == "auto"
+
+
+@pytest.mark.parametrize("features, expected", [(AVX2_ONLY, "fp32"), (AMX, "bf16")])
+def test_training_records_the_resolved_choice(monkeypatch, tmp_path, features, expected):
+    monkeypatch.setattr(prec, "cpu_features", lambda: features)
+    data = tmp_path / "episodes.zarr"
+    synthetic_store(data, episodes=2, steps=8)
+    spec = tiny_spec("ours", precision="auto")
+    train(spec, data, tmp_path / "run", max_steps=1, progress=False)
+    saved = yaml.safe_load((tmp_path / "run" / "spec.yaml").read_text())
+    assert saved["training"]["precision"] == expected
