@@ -10,6 +10,7 @@ checkpoint intact.
 from __future__ import annotations
 
 import json
+import operator
 import os
 from pathlib import Path
 from typing import Any
@@ -53,28 +54,63 @@ def save_policy(path: str | Path, policy: torch.nn.Module, extra: dict[str, Any]
 
 
 def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tensor], dict[str, Any]]:
+    """The embedded spec, the weights and the ``extra`` metadata of a policy checkpoint, each checked.
+
+    Every way the file can be unusable (absent, truncated, not safetensors, no or broken embedded spec,
+    NaN/Inf weights) is a :class:`CheckpointError` naming the file and what is wrong.
+    """
     import yaml
 
     path = Path(path)
     if path.is_dir():
         path = path / MODEL_FILE
+    where = f"checkpoint {str(path)!r}"
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+        raise CheckpointError(f"{where} does not exist")
     try:
         from safetensors import safe_open
 
         with safe_open(str(path), framework="pt") as fh:
             meta = fh.metadata() or {}
         tensors = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {str(path)!r} is not a readable safetensors file: {exc}") from None
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        # a truncated file fails here too: its header promises more bytes than there are
+        raise CheckpointError(f"{where} is not a readable safetensors file (truncated or corrupt?): {exc}") from None
     if meta.get("format") != FORMAT or "spec" not in meta:
-        raise CheckpointError(f"checkpoint {str(path)!r} is not a soundact policy (no embedded spec)")
+        raise CheckpointError(f"{where} is not a soundact policy (no embedded spec)")
     try:
-        spec = resolve_spec(yaml.safe_load(meta["spec"]), f"{path} (embedded spec)")
+        data = yaml.safe_load(meta["spec"])
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise CheckpointError(
+            f"{where}: its embedded spec is not valid YAML{at}: {getattr(exc, 'problem', None) or exc}"
+        ) from None
+    try:
+        spec = resolve_spec(data, f"{path} (embedded spec)")
     except SpecError as exc:
-        raise CheckpointError(f"checkpoint {str(path)!r}: its embedded spec is no longer valid here:\n{exc}") from None
-    return spec, tensors, json.loads(meta.get("extra", "{}"))
+        raise CheckpointError(f"{where}: its embedded spec is not a valid spec here:\n{exc}") from None
+    _check_finite(tensors, where)
+    try:
+        extra = json.loads(meta.get("extra", "{}"))
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{where}: its 'extra' metadata is not valid JSON: {exc}") from None
+    if not isinstance(extra, dict):
+        raise CheckpointError(f"{where}: its 'extra' metadata must be a JSON object, got {type(extra).__name__}")
+    return spec, tensors, extra
+
+
+def _check_finite(tensors: dict[str, torch.Tensor], where: str) -> None:
+    """NaN/Inf weights would load silently and send NaN actions to an arm: refuse them here."""
+    bad = [k for k, t in tensors.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        k = bad[0]
+        t = tensors[k]
+        n_nan, n_inf = int(torch.isnan(t).sum()), int(torch.isinf(t).sum())
+        raise CheckpointError(
+            f"{where}: {len(bad)} weight tensor(s) hold non-finite values (e.g. {k!r}: {n_nan} NaN, {n_inf} Inf "
+            f"of {t.numel()}); the training that wrote it diverged or the file is damaged"
+        )
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu"):
@@ -113,7 +149,29 @@ def save_train_state(path: str | Path, state: dict[str, Any]) -> None:
 
 
 def load_train_state(path: str | Path) -> dict[str, Any]:
+    """Read ``train_state.pt`` (tensors and plain data only); a missing, truncated or foreign file is a
+    :class:`CheckpointError` naming it."""
+    path = Path(path)
+    where = f"training state {str(path)!r}"
+    if not path.is_file():
+        raise CheckpointError(f"{where} does not exist")
     try:
-        return torch.load(str(path), map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"training state {str(path)!r} cannot be read: {type(exc).__name__}: {exc}") from None
+        state = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds here (RuntimeError, EOFError, pickle errors)
+        raise CheckpointError(
+            f"{where} cannot be read (truncated or corrupt? delete it to restart the run, or train into a new "
+            f"--out): {type(exc).__name__}: {exc}"
+        ) from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{where} is not a soundact training state: a {type(state).__name__}, not a dict")
+    missing = [k for k in ("spec", "step", "model") if k not in state]
+    if missing:
+        raise CheckpointError(f"{where} is not a soundact training state: no {', '.join(missing)}")
+    step = state["step"]
+    try:
+        ok = not isinstance(step, bool) and operator.index(step) >= 0
+    except TypeError:
+        ok = False
+    if not ok:
+        raise CheckpointError(f"{where}: step must be an int >= 0, got {step!r}")
+    return state
