@@ -14,14 +14,15 @@ from soundact.runtime.runner import PolicyRunner
 
 def test_ring_buffer_keeps_the_last_window_and_zero_pads_the_start():
     buf = StereoRingBuffer(channels=2, input_rate=100, seconds=1.0, output_rate=100)
-    block = np.arange(30, dtype=np.float32).reshape(1, 30).repeat(2, 0)
+    ramp = np.arange(150, dtype=np.float32) / 200  # sample k has value k / 200: normalised audio
+    block = ramp[None, :30].repeat(2, 0)
     buf.push(block, 100)
     w = buf.window().numpy()
     assert w.shape == (2, 100)
     assert (w[:, :70] == 0).all() and (w[:, 70:] == block).all()
     for k in range(4):  # 120 more samples: the oldest fall out
-        buf.push(block + 30 * (k + 1), 100)
-    assert np.array_equal(buf.window().numpy()[0], np.arange(50, 150, dtype=np.float32))
+        buf.push(ramp[None, 30 * (k + 1):30 * (k + 2)].repeat(2, 0), 100)
+    assert np.array_equal(buf.window().numpy()[0], ramp[50:150])
 
 
 def test_ring_buffer_resamples_to_the_policy_rate():

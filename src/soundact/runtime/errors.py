@@ -1,0 +1,20 @@
+"""The runtime's errors: what a robot loop catches to stop the arm safely.
+
+Bad input is an :class:`ObservationError` (the policy's own error for observations that do not fit its spec);
+a predicted chunk that must not reach the arm (NaN/Inf, wrong shape) is an :class:`UnsafeActionError`.
+"""
+
+from __future__ import annotations
+
+from ..policy import ObservationError
+
+
+class AudioInputError(ObservationError):
+    """An audio block (or a buffer's setup) that cannot be taken as normalised stereo audio."""
+
+
+class UnsafeActionError(ValueError):
+    """A predicted chunk that must not be executed (NaN/Inf values or a wrong shape)."""
+
+
+__all__ = ["AudioInputError", "ObservationError", "UnsafeActionError"]
