@@ -252,3 +252,40 @@ def test_overfits_a_conditional_trajectory():
     cond_blind = float((targets**2).mean())
     assert trained < 0.2 * untrained, (untrained, trained)
     assert trained < 0.5 * cond_blind, (cond_blind, trained)
+
+
+# -- the planned (fast) sampling path ----------------------------------------------------------------
+@pytest.mark.parametrize("scheduler", SCHEDULERS)
+@pytest.mark.parametrize("batch", [1, 3])
+def test_planned_sampling_matches_the_reference_path(scheduler, batch):
+    """FiLM projections computed once per chunk give the per-step path's trajectory (float32 tolerance)."""
+    head = _head(scheduler=scheduler)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(0.05 * torch.randn_like(p))  # move off the init so the FiLM terms matter
+    cond = torch.randn(batch, 5)
+    ref = head.sample(cond, _gen(0), reference=True)
+    fast = head.sample(cond, _gen(0))
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_planned_sampling_without_conditioning():
+    head = DiffusionUnetHead(DiffusionUnetParams(down_dims=[16, 32], n_groups=4), action_dim=2, horizon=8, cond_dim=0)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    cond = torch.zeros(2, 0)
+    torch.testing.assert_close(head.sample(cond, _gen(0)), head.sample(cond, _gen(0), reference=True),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_the_plan_uses_the_film_weights():
+    """A plan is not a stale copy: changing a FiLM weight changes the planned sample like the reference one."""
+    head = _head()
+    cond = torch.randn(1, 5)
+    before = head.sample(cond, _gen(0))
+    with torch.no_grad():
+        head.unet.film_blocks()[0].film[1].weight.add_(1.0)
+    after_fast, after_ref = head.sample(cond, _gen(0)), head.sample(cond, _gen(0), reference=True)
+    assert (after_fast - before).abs().max() > 1e-3
+    torch.testing.assert_close(after_fast, after_ref, rtol=1e-5, atol=1e-5)

@@ -188,7 +188,10 @@ class DiffusionUnetHead(ActionHead):
         cond: torch.Tensor,
         generator: torch.Generator | None = None,
         num_inference_steps: int | None = None,
+        reference: bool = False,
     ) -> torch.Tensor:
+        """``reference=True`` runs the plain per-step UNet (the FiLM projections recomputed every step) that the
+        default planned path is tested against."""
         self._check_cond(cond)
         if num_inference_steps is not None and not 1 <= num_inference_steps <= self.params.num_train_timesteps:
             raise ValueError(
@@ -197,8 +200,13 @@ class DiffusionUnetHead(ActionHead):
         device = cond.device
         sched = self.make_sampler(num_inference_steps, device=device)
         x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
-        for t in sched.timesteps:
-            out = self.unet(x, t, cond).float()
+        # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
+        plan = None if reference else self.unet.plan(sched.timesteps.to(device), cond)
+        for i, t in enumerate(sched.timesteps):
+            if plan is None:
+                out = self.unet(x, t, cond).float()
+            else:
+                out = self.unet(x, None, film_plan=plan[i]).float()
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()
         return x

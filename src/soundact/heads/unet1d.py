@@ -69,9 +69,13 @@ class FiLMResidualBlock(nn.Module):
         self.skip = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
         self.out_ch = out_ch
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, cond: torch.Tensor | None, film_out: torch.Tensor | None = None) -> torch.Tensor:
+        """``film_out`` [B, 2*out_ch], when given, is this block's FiLM projection computed ahead (see
+        :meth:`ConditionalUnet1D.plan`); ``cond`` is then unused."""
         h = self.block1(x)
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)  # each [B, out_ch, 1]
+        if film_out is None:
+            film_out = self.film(cond)
+        scale, bias = film_out.unsqueeze(-1).chunk(2, dim=1)  # each [B, out_ch, 1]
         h = scale * h + bias
         h = self.block2(h)
         return h + self.skip(x)
@@ -154,24 +158,69 @@ class ConditionalUnet1D(nn.Module):
             nn.Conv1d(down_dims[0], input_dim, 1),
         )
 
+    def film_blocks(self) -> list[FiLMResidualBlock]:
+        """Every FiLM block in the order :meth:`forward` calls them."""
+        out: list[FiLMResidualBlock] = []
+        for res1, res2, _ in self.down:
+            out += [res1, res2]
+        out += list(self.mid)
+        for res1, res2, _ in self.up:
+            out += [res1, res2]
+        return out
+
+    @torch.no_grad()
+    def plan(self, steps: torch.Tensor, cond: torch.Tensor | None) -> list[list[torch.Tensor]]:
+        """Every FiLM projection a whole sampling run needs, computed once: ``plan[i][k]`` is block ``k``'s
+        ``[B, 2*out_ch]`` scale and bias at denoising step ``steps[i]``.
+
+        The FiLM input is ``mish(cat(step_embedding(t), cond))`` and Mish is elementwise, so each block's linear
+        splits into a step part (one row per timestep) and a conditioning part (one per chunk): the per-step work
+        of the projections, ~17 % of the paper-size UNet's weights, disappears from the denoising loop.
+        """
+        batch = 1 if cond is None else cond.shape[0]
+        step_act = F.mish(self.step_encoder(steps.reshape(-1)))  # [S, step_dim]
+        cond_act = F.mish(cond.to(step_act.dtype)) if self.cond_dim else None
+        n_step = step_act.shape[1]
+        per_block = []
+        for block in self.film_blocks():
+            linear = block.film[1]
+            w = linear.weight
+            by_step = F.linear(step_act, w[:, :n_step].to(step_act.dtype))  # [S, 2*out]
+            by_cond = linear.bias if cond_act is None else F.linear(cond_act, w[:, n_step:].to(cond_act.dtype), linear.bias)
+            per_block.append(by_step[:, None, :] + by_cond.expand(batch, -1)[None])  # [S, B, 2*out]
+        return [[p[i] for p in per_block] for i in range(step_act.shape[0])]
+
     @property
     def length_multiple(self) -> int:
         """Internal time length must be a multiple of this; inputs are padded up to it."""
         return 2**self.n_down
 
-    def forward(self, x: torch.Tensor, steps: torch.Tensor | int, cond: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        steps: torch.Tensor | int | None,
+        cond: torch.Tensor | None = None,
+        film_plan: list[torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """``film_plan`` (one entry of :meth:`plan`) replaces ``steps`` and ``cond`` in the sampling loop."""
         if x.ndim != 3 or x.shape[-1] != self.input_dim:
             raise ValueError(f"expected x of shape [B, T, {self.input_dim}], got {tuple(x.shape)}")
         batch, horizon = x.shape[0], x.shape[1]
-        steps = torch.as_tensor(steps, device=x.device)
-        if steps.ndim == 0:
-            steps = steps.expand(batch)
-        film = self.step_encoder(steps)
-        if self.cond_dim:
-            if cond is None or cond.shape != (batch, self.cond_dim):
-                got = None if cond is None else tuple(cond.shape)
-                raise ValueError(f"expected cond of shape [{batch}, {self.cond_dim}], got {got}")
-            film = torch.cat([film, cond.to(film.dtype)], dim=-1)
+        film = None
+        if film_plan is None:
+            steps = torch.as_tensor(steps, device=x.device)
+            if steps.ndim == 0:
+                steps = steps.expand(batch)
+            film = self.step_encoder(steps)
+            if self.cond_dim:
+                if cond is None or cond.shape != (batch, self.cond_dim):
+                    got = None if cond is None else tuple(cond.shape)
+                    raise ValueError(f"expected cond of shape [{batch}, {self.cond_dim}], got {got}")
+                film = torch.cat([film, cond.to(film.dtype)], dim=-1)
+        planned = iter(film_plan) if film_plan is not None else None
+
+        def res(block: FiLMResidualBlock, h: torch.Tensor) -> torch.Tensor:
+            return block(h, film, next(planned) if planned is not None else None)
 
         h = x.transpose(1, 2)  # [B, C, T]: convolve over time
         pad = (-horizon) % self.length_multiple
@@ -180,13 +229,13 @@ class ConditionalUnet1D(nn.Module):
 
         skips = []
         for res1, res2, down in self.down:
-            h = res2(res1(h, film), film)
+            h = res(res2, res(res1, h))
             skips.append(h)
             h = down(h)
         for block in self.mid:
-            h = block(h, film)
+            h = res(block, h)
         for res1, res2, up in self.up:
             h = torch.cat([h, skips.pop()], dim=1)
-            h = up(res2(res1(h, film), film))
+            h = up(res(res2, res(res1, h)))
         h = self.final(h)
         return h[..., :horizon].transpose(1, 2)
