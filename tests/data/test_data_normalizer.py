@@ -94,7 +94,8 @@ def test_fit_on_a_store_and_on_windows(tmp_path):
     n = Normalizer().fit(store)
     assert torch.equal(n.state_min, torch.tensor([0.0, -5.0, 0.0, 0.0]))
     assert torch.equal(n.state_max, torch.tensor([15.0, 0.0, 0.0, 5.0]))
-    ds = ObservationWindows(store, ObservationSpec(image_size=16, state_dim=2), ActionSpec(), episodes=[0])
+    ds = ObservationWindows(store, ObservationSpec(image_size=16, state_dim=2), ActionSpec(), episodes=[0],
+                            silent_audio=True)  # this store has no sound; the normaliser does not need any
     n = Normalizer({"state": 2, "action": 3}).fit(ds)  # only the selected episodes, only the spec's dims
     assert torch.equal(n.state_max, torch.tensor([3.0, 0.0]))
     assert torch.equal(n.action_max, torch.tensor([3.0, 6.0, 9.0]))

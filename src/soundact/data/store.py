@@ -43,6 +43,10 @@ _IMAGE_CHUNK_BYTES = 1 << 18
 _LOWDIM_CHUNK = 1024
 _AUDIO_CHUNK = 1 << 16
 _REQUIRED_META = ("control_rate", "audio_rate")
+# Group attribute of stores whose writer wrote every chunk, all-fill-value ones included (zarr skips those by
+# default, and reads a missing chunk as fill values): in such a store a missing chunk file is always damage.
+_ALL_CHUNKS = "every_chunk_written"
+_WRITE_ALL = {"write_empty_chunks": True}
 
 
 class DatasetError(SoundactError, ValueError):
@@ -159,10 +163,11 @@ class EpisodeStore:
         group.create_group("data")
         mg = group.create_group("meta")
         for name in ("episode_ends", "audio_episode_ends"):
-            mg.create_array(name, shape=(0,), dtype="int64", chunks=(_LOWDIM_CHUNK,), fill_value=_UNWRITTEN)
+            mg.create_array(name, shape=(0,), dtype="int64", chunks=(_LOWDIM_CHUNK,), fill_value=_UNWRITTEN,
+                            config=_WRITE_ALL)
         mg.attrs["episode_info"] = []
         shapes.update_meta(meta)
-        group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta})
+        group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta, _ALL_CHUNKS: True})
         if shapes.complete:
             _create_data_arrays(group, shapes)
         return cls(p, group, "a")
@@ -240,7 +245,7 @@ class EpisodeStore:
         if missing:
             raise DatasetError(f"{p}: missing array(s) {', '.join('data/' + m for m in missing)}")
         for n in names:
-            self._arrays[n] = data[n]
+            self._arrays[n] = data[n].with_config(_WRITE_ALL)
         n_steps = int(ends[-1]) if n_ep else 0
         n_audio = int(audio_ends[-1]) if n_ep else 0
         for n in STEP_ARRAYS:
@@ -271,7 +276,7 @@ class EpisodeStore:
         if "meta" not in g or name not in g["meta"]:
             raise DatasetError(f"{self.path}: missing array meta/{name}")
         arr = g["meta"][name]
-        vals = np.asarray(arr[:], dtype=np.int64)
+        vals = np.asarray(self._read(f"meta/{name}", arr, slice(None)), dtype=np.int64)
         # Trailing unwritten entries are an interrupted commit: not part of the dataset.
         k = len(vals)
         while k and vals[k - 1] == _UNWRITTEN:
@@ -384,13 +389,14 @@ class EpisodeStore:
         s0, s1 = self.episode_bounds(j)
         a0, a1 = self.audio_bounds(j)
         arr = self._arrays
+        rd = lambda n, idx: self._read(f"data/{n}", arr[n], idx, f"episode {j}")  # noqa: E731
         return Episode(
-            image=np.asarray(arr["image"][s0:s1]),
-            state=np.asarray(arr["state"][s0:s1]),
-            action=np.asarray(arr["action"][s0:s1]),
-            timestamp=np.asarray(arr["timestamp"][s0:s1]),
-            audio=np.asarray(arr[AUDIO_ARRAY][:, a0:a1]),
-            audio_index=np.asarray(arr["audio_index"][s0:s1]) - a0,
+            image=rd("image", slice(s0, s1)),
+            state=rd("state", slice(s0, s1)),
+            action=rd("action", slice(s0, s1)),
+            timestamp=rd("timestamp", slice(s0, s1)),
+            audio=rd(AUDIO_ARRAY, (slice(None), slice(a0, a1))),
+            audio_index=rd("audio_index", slice(s0, s1)) - a0,
             info=dict(self._info[j]),
         )
 
@@ -400,7 +406,7 @@ class EpisodeStore:
             raise DatasetError(f"{self.path}: {name!r} is not a per-step array ({', '.join(STEP_ARRAYS)})")
         if not 0 <= start <= stop <= self.num_steps:
             raise DatasetError(f"{self.path}: steps [{start}, {stop}) outside the dataset's {self.num_steps} steps")
-        return np.asarray(self.array(name)[start:stop])
+        return self._read(f"data/{name}", self.array(name), slice(start, stop), self._episodes_at("steps", start, stop))
 
     def read_audio(self, start: int, stop: int) -> np.ndarray:
         """Samples ``[start, stop)`` of the audio stream, float32 [C, stop - start]."""
@@ -408,7 +414,84 @@ class EpisodeStore:
             raise DatasetError(
                 f"{self.path}: audio samples [{start}, {stop}) outside the dataset's {self.num_audio_samples}"
             )
-        return np.asarray(self.array(AUDIO_ARRAY)[:, start:stop])
+        return self._read(
+            "data/audio", self.array(AUDIO_ARRAY), (slice(None), slice(start, stop)), self._episodes_at("audio", start, stop)
+        )
+
+    def _read(self, name: str, arr: Any, index: Any, where: str = "") -> np.ndarray:
+        try:
+            return np.asarray(arr[index])
+        except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many kinds; re-raised with context
+            at = f" ({where})" if where else ""
+            raise DatasetError(
+                f"{self.path}: {name}{at} cannot be read: a chunk file is truncated or corrupt "
+                f"({type(exc).__name__}: {exc}); run EpisodeStore.open(path).verify() to list every bad chunk"
+            ) from None
+
+    def _episodes_at(self, axis: str, start: int, stop: int) -> str:
+        """'episode 3' / 'episodes 3-5': the committed episodes that rows (or samples) [start, stop) belong to."""
+        ends = self._ends if axis == "steps" else self._audio_ends
+        if stop <= start or not len(ends):
+            return ""
+        # an episode e covers [ends[e-1], ends[e]); empty episodes (no audio) cover nothing
+        first = int(np.searchsorted(ends, start, side="right"))
+        last = min(int(np.searchsorted(ends, stop - 1, side="right")), len(ends) - 1)
+        return f"episode {first}" if first == last else f"episodes {first}-{last}"
+
+    # -- verification -------------------------------------------------------------------------------
+    def verify(self, *, decode: bool = True, silent_audio: bool = False) -> None:
+        """Check that the committed data is really on disk, before a long job trusts it.
+
+        zarr reads a chunk whose file is missing as its fill value, so a deleted image or audio chunk would
+        train on black frames or silence without a word. This checks that every chunk file the committed
+        episodes need exists and (``decode=True``) decodes to its full shape, and, unless ``silent_audio``,
+        that no episode's audio is all zeros (what a deleted or never-written audio stream reads as).
+        A store written before every chunk was written (no ``every_chunk_written`` attribute) may lack all-zero
+        low-dim chunks legitimately; there only image and audio chunks must all exist.
+        Raises :class:`DatasetError` naming the array, the chunk file and the episodes it holds.
+        Cost: one stat per chunk, plus one read of the whole dataset when decoding.
+        """
+        if not self.num_episodes:
+            return
+        strict = bool(self._group.attrs.get(_ALL_CHUNKS, False))
+        heard = np.zeros(self.num_episodes, dtype=bool)
+        todo: list[tuple[str, Any, int, str]] = [
+            (f"meta/{n}", self._group["meta"][n], self.num_episodes, "episodes") for n in ("episode_ends", "audio_episode_ends")
+        ]
+        todo += [(f"data/{n}", self._arrays[n], self.num_steps, "steps") for n in STEP_ARRAYS]
+        todo.append(("data/audio", self._arrays[AUDIO_ARRAY], self.num_audio_samples, "audio"))
+        for name, arr, extent, axis in todo:
+            for index, coords, (lo, hi) in _chunks_over(arr, extent, axis):
+                key = arr.metadata.encode_chunk_key(coords)
+                file = self.path / arr.path / key
+                where = self._episodes_at(axis, lo, hi) if axis != "episodes" else f"episode ends {lo}-{hi - 1}"
+                unit = {"steps": "rows", "audio": "samples", "episodes": "entries"}[axis]
+                if not file.is_file() and (strict or name in ("data/image", "data/audio")):
+                    raise DatasetError(
+                        f"{self.path}: {name}: chunk file {arr.path}/{key} ({unit} {lo}-{hi - 1}, {where}) is missing; zarr would "
+                        f"read it as {arr.fill_value} everywhere. Restore it or re-record those episodes"
+                    )
+                if not decode:
+                    continue
+                try:
+                    block = np.asarray(arr[index])
+                except Exception as exc:  # noqa: BLE001 - codec errors of every kind
+                    raise DatasetError(
+                        f"{self.path}: {name}: chunk file {arr.path}/{key} ({unit} {lo}-{hi - 1}, {where}) cannot be decoded "
+                        f"(truncated or corrupt): {type(exc).__name__}: {exc}"
+                    ) from None
+                if axis == "audio":
+                    loud = np.flatnonzero(np.any(block != 0, axis=0)) + lo
+                    if loud.size:
+                        heard[np.unique(np.searchsorted(self._audio_ends, loud, side="right"))] = True
+        if decode and not silent_audio and not heard.all():
+            bad = np.flatnonzero(~heard).tolist()
+            shown = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
+            raise DatasetError(
+                f"{self.path}: data/audio is all zeros (or empty) in {len(bad)} of {self.num_episodes} episodes ({shown}): "
+                "microphones never record exact digital silence for a whole episode, so the audio was lost or never "
+                "written. Re-record those episodes (or train a policy without audio)"
+            )
 
     # -- appending ----------------------------------------------------------------------------------
     def append_episode(
@@ -637,6 +720,23 @@ class _Shapes:
             meta["audio_channels"] = self.audio_channels
 
 
+def _chunks_over(arr: Any, extent: int, axis: str):
+    """(index, chunk coords, (lo, hi)) of each chunk of ``arr`` that holds part of the first ``extent`` entries
+    along its step axis (axis 0; axis 1 for the channel-first audio). The other axes are whole."""
+    ax = 1 if axis == "audio" else 0
+    for other in range(arr.ndim):
+        if other != ax and arr.shape[other] > arr.chunks[other]:
+            raise DatasetError(f"{arr.path}: chunked along axis {other}, which this format never writes")
+    size = arr.chunks[ax]
+    for k in range(-(-extent // size)):
+        lo, hi = k * size, min((k + 1) * size, extent)
+        coords = [0] * arr.ndim
+        coords[ax] = k
+        index = [slice(None)] * arr.ndim
+        index[ax] = slice(lo, hi)
+        yield tuple(index), tuple(coords), (lo, hi)
+
+
 def _create_data_arrays(group: Any, sh: _Shapes) -> dict[str, Any]:
     h, w = sh.image_shape
     frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
@@ -650,8 +750,11 @@ def _create_data_arrays(group: Any, sh: _Shapes) -> dict[str, Any]:
     data = group["data"]
     out = {}
     for name, (shape, chunks) in specs.items():
-        out[name] = data.create_array(name, shape=shape, dtype=STEP_ARRAYS[name], chunks=chunks, fill_value=0)
+        out[name] = data.create_array(
+            name, shape=shape, dtype=STEP_ARRAYS[name], chunks=chunks, fill_value=0, config=_WRITE_ALL
+        )
     out[AUDIO_ARRAY] = data.create_array(
-        AUDIO_ARRAY, shape=(sh.audio_channels, 0), dtype="float32", chunks=(sh.audio_channels, _AUDIO_CHUNK), fill_value=0
+        AUDIO_ARRAY, shape=(sh.audio_channels, 0), dtype="float32", chunks=(sh.audio_channels, _AUDIO_CHUNK),
+        fill_value=0, config=_WRITE_ALL,
     )
     return out

@@ -97,6 +97,9 @@ class ObservationWindows(Dataset):
     ``episodes``: which episodes to draw from (default all; e.g. a train/validation split).
     Spec and dataset are checked against each other here, not at the first batch.
     Where the spec asks for fewer state dims or audio channels than stored, the first ones are used.
+    ``verify`` (default on) runs :meth:`EpisodeStore.verify` first, so a deleted, truncated or garbage chunk, or
+    an episode whose audio is all zeros, is an error now rather than blank frames or silence in training;
+    ``silent_audio=True`` accepts silent episodes (a policy that does not hear).
     """
 
     def __init__(
@@ -109,6 +112,8 @@ class ObservationWindows(Dataset):
         image_dtype: Literal["float32", "uint8"] = "float32",
         action_pad: Literal["zero", "repeat"] = "zero",
         in_memory: bool = False,
+        verify: bool = True,
+        silent_audio: bool = False,
     ):
         self.store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
         self.obs = observation or ObservationSpec()
@@ -128,6 +133,8 @@ class ObservationWindows(Dataset):
                 raise DatasetError(f"{st.path}: episode {e} out of range (the dataset has {st.num_episodes} episodes)")
         if not self.episodes:
             raise DatasetError(f"{st.path}: no episodes selected")
+        if verify:
+            st.verify(silent_audio=silent_audio)
 
         # per-step low-dim arrays are small: read them once
         n = st.num_steps
