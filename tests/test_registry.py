@@ -19,7 +19,7 @@ from soundact.registry import (
 BUILT_INS = {
     "audio_encoder": {"stft_magnitude", "stft_mag_phase", "log_mel", "mono"},
     "vision_encoder": {"clip_vit", "resnet18", "small_vit"},
-    "fusion": {"concat", "attention"},
+    "fusion": {"concat", "attention", "paper_attention"},
     "head": {"diffusion_unet", "mlp"},
     "augmentation": {"spatial_noise", "background_noise", "random_crop", "color_jitter"},
 }

@@ -9,7 +9,7 @@ from helpers import CPU_PROFILE, ROOT, SPECS
 from soundact.specs import SpecError, apply_profile, dump_spec, load_spec, read_yaml, resolve_spec
 
 TABLE_I = ["ours", "vision_only", "audio_only", "av_mono", "log_mel", "mag_phase_4ch",
-           "no_audio_aug", "background_aug", "spatial_aug"]
+           "no_audio_aug", "background_aug", "spatial_aug", "ours_tokens"]
 
 
 def write(tmp_path, data, name="spec.yaml"):
@@ -165,6 +165,7 @@ ROW_DIFFERENCES = {
     "no_audio_aug": {"augmentations.spatial_noise"},
     "background_aug": {"augmentations.spatial_noise", "augmentations.background_noise"},
     "spatial_aug": {"augmentations.spatial_noise.mode"},
+    "ours_tokens": {"fusion"},
 }
 
 
@@ -173,7 +174,7 @@ def test_table_i_specs_differ_from_ours_only_where_the_paper_rows_differ(row):
     base = _flat(load_spec(SPECS / "ours.yaml").model_dump(mode="json"))
     other = _flat(load_spec(SPECS / f"{row}.yaml").model_dump(mode="json"))
     changed = {k for k in base.keys() | other.keys() if base.get(k) != other.get(k)}
-    changed -= {"name", "description"}
+    changed -= {"name", "description", "composed_from"}
     allowed = ROW_DIFFERENCES[row]
     stray = {k for k in changed if not any(k == a or k.startswith(a + ".") for a in allowed)}
     assert not stray, f"{row} differs from ours outside its row: {sorted(stray)}"
@@ -203,7 +204,7 @@ def test_builtin_names_load_the_shipped_files():
     from soundact.specs import BUILTIN_SPECS, builtin_names
 
     assert SPECS.resolve() == BUILTIN_SPECS.resolve()  # the checkout's specs/ is the packaged folder
-    assert "ours" in builtin_names() and builtin_names(profiles=True) == ["cpu"]
+    assert "ours" in builtin_names() and builtin_names(profiles=True) == ["cpu", "tiny"]
     assert dump_spec(load_spec("ours", profile="cpu")) == dump_spec(load_spec(SPECS / "ours.yaml", CPU_PROFILE))
 
 

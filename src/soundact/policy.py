@@ -12,7 +12,7 @@ from torch import nn
 
 from .errors import SoundactError
 from .normalizer import Normalizer
-from .registry import get_component
+from .registry import RegistryError, get_component
 from .specs import ComponentSpec, PolicySpec, SpecError, validate_params
 
 VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
@@ -54,8 +54,14 @@ class SoundActPolicy(nn.Module):
             )
             modality_ids += [AUDIO] * self.audio.n_tokens
         self.register_buffer("modality_ids", torch.tensor(modality_ids, dtype=torch.long), persistent=False)
+        # a fusion that sets ``wants_modality_ids`` is also told each token's modality when it is built
+        try:
+            layout = getattr(get_component("fusion", spec.fusion.name), "wants_modality_ids", False)
+        except RegistryError:
+            layout = False  # build_component reports the unknown name
         self.fusion = build_component(
-            "fusion", spec.fusion, "fusion", width=width, n_tokens=len(modality_ids), n_modalities=2
+            "fusion", spec.fusion, "fusion", width=width, n_tokens=len(modality_ids), n_modalities=2,
+            **({"modality_ids": tuple(modality_ids)} if layout else {}),
         )
         self.cond_dim = width + obs.n_obs_steps * obs.state_dim
         self.head = build_component(

@@ -1,4 +1,5 @@
 # Table I (a), (d), (e) Audio-Only (Stereo): ours without the vision encoder (and its augmentations).
+# The fusion keeps ours' layout with the one audio token (a residual feed-forward block, then 2 x width -> width).
 name: audio_only
 description: Audio-only (stereo)
 width: 768
@@ -8,8 +9,8 @@ audio_encoder:
   name: stft_magnitude
   params: {stft: {n_fft: 512, win_length: 400, hop_length: 160}}
 fusion:
-  name: attention
-  params: {depth: 2, heads: 8}
+  name: paper_attention
+  params: {depth: 1, heads: 8}
 head:
   name: diffusion_unet
   params: {down_dims: [256, 512, 1024], kernel_size: 5, n_groups: 8, scheduler: ddim}

@@ -1,4 +1,6 @@
-# Table I (a) Audio-Visual (Mono): one channel (the downmix) instead of the 2-channel magnitude.
+# Table I (a) Audio-Visual (Mono): a single microphone (the left one) instead of the 2-channel magnitude.
+# Not the downmix: averaging the two channels is exactly left-right symmetric, which would remove even the
+# weak cue (level, room reflections) that one real microphone off the camera's axis keeps.
 name: av_mono
 description: Audio-visual (mono)
 width: 768
@@ -6,13 +8,13 @@ observation: {n_obs_steps: 2, image_size: 224, audio_rate: 16000, audio_seconds:
 action: {horizon: 16, n_action_steps: 8}
 audio_encoder:
   name: mono
-  params: {source: downmix, stft: {n_fft: 512, win_length: 400, hop_length: 160}}
+  params: {source: left, stft: {n_fft: 512, win_length: 400, hop_length: 160}}
 vision_encoder:
   name: clip_vit
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 fusion:
-  name: attention
-  params: {depth: 2, heads: 8}
+  name: paper_attention
+  params: {depth: 1, heads: 8}
 head:
   name: diffusion_unet
   params: {down_dims: [256, 512, 1024], kernel_size: 5, n_groups: 8, scheduler: ddim}

@@ -1,4 +1,5 @@
-# SoundAct as in the paper: 2-channel STFT magnitude + CLIP ViT-B/16, attention fusion, Diffusion Policy head,
+# SoundAct as in the paper: 2-channel STFT magnitude + CLIP ViT-B/16, attention fusion in the paper's layout
+# (paper_attention: one 2 x width token per modality, one post-norm layer, 8 heads), Diffusion Policy head,
 # spatial audio augmentation (Eq. 1, complementary s, 1-s) with p = 0.5, random crop 0.95 and colour jitter.
 # Table I rows (a) and (b) "Ours", (c) "Spatial Audio Augmentation (Ours)", (d) and (e) "Stereo Audio-Visual".
 name: ours
@@ -13,8 +14,8 @@ vision_encoder:
   name: clip_vit
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 fusion:
-  name: attention
-  params: {depth: 2, heads: 8}
+  name: paper_attention
+  params: {depth: 1, heads: 8}
 head:
   name: diffusion_unet
   params: {down_dims: [256, 512, 1024], kernel_size: 5, n_groups: 8, scheduler: ddim}
