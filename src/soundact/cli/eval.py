@@ -28,7 +28,7 @@ def run(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from ..experiments.evaluate import SETTINGS
+    from ..settings import SETTINGS
 
     p = sub.add_parser("eval", help="evaluate a checkpoint on the simulator's settings (SR and PSR)")
     p.add_argument("checkpoint", help="model.safetensors, or the run folder holding it")

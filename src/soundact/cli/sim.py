@@ -55,7 +55,7 @@ def _levels(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from ..sim.scenarios import SETTINGS
+    from ..settings import SETTINGS
 
     p = sub.add_parser("sim", help="the simulated ring-off task: collect demonstrations, benchmark, figures")
     s = p.add_subparsers(dest="sim_command", required=True)

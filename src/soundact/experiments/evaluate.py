@@ -19,7 +19,7 @@ from ..runtime.runner import PolicyRunner
 
 log = logging.getLogger(__name__)
 
-SETTINGS = ("in_distribution", "unseen_distractors", "clutter_decoy", "random_init")
+from ..settings import SETTINGS  # noqa: F401  (re-exported: callers import it from here)
 
 
 @dataclass

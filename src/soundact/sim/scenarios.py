@@ -17,7 +17,7 @@ import numpy as np
 from . import scene
 from .sounds import DISTRACTOR_KINDS
 
-SETTINGS = ("in_distribution", "unseen_distractors", "clutter_decoy", "random_init")
+from ..settings import SETTINGS
 SIDES = ("left", "right")
 
 # The paper: the clock is uniformly placed in a 40 cm x 20 cm region on the left or the right, outside the camera's
