@@ -105,3 +105,11 @@ def test_float64_and_headroom_up_to_1_5_are_taken():
     buf.push(block, 100)
     assert buf.window().dtype.is_floating_point
     assert np.allclose(buf.window().numpy(), block.astype(np.float32))
+
+
+def test_runtime_errors_share_the_library_root():
+    from soundact.errors import SoundactError
+    from soundact.runtime.errors import UnsafeActionError
+
+    for cls in (AudioInputError, ObservationError, UnsafeActionError):
+        assert issubclass(cls, SoundactError) and issubclass(cls, ValueError)

@@ -2,10 +2,12 @@
 
 Bad input is an :class:`ObservationError` (the policy's own error for observations that do not fit its spec);
 a predicted chunk that must not reach the arm (NaN/Inf, wrong shape) is an :class:`UnsafeActionError`.
+Both are :class:`soundact.SoundactError` and ``ValueError``.
 """
 
 from __future__ import annotations
 
+from ..errors import SoundactError
 from ..policy import ObservationError
 
 
@@ -13,7 +15,7 @@ class AudioInputError(ObservationError):
     """An audio block (or a buffer's setup) that cannot be taken as normalised stereo audio."""
 
 
-class UnsafeActionError(ValueError):
+class UnsafeActionError(SoundactError, ValueError):
     """A predicted chunk that must not be executed (NaN/Inf values or a wrong shape)."""
 
 

@@ -3,17 +3,74 @@
 It keeps the last ``n_obs_steps`` images and states (the first observation is repeated to fill the queue at
 an episode's start), a :class:`StereoRingBuffer` of the audio, and a queue of planned actions. When the action
 queue is empty it predicts a chunk of ``horizon`` steps and queues the first ``n_action_steps``.
+
+An observation is checked whole before anything is stored: a refused one (:class:`ObservationError`) leaves
+the runner as it was. A predicted chunk with NaN/Inf is refused (:class:`UnsafeActionError`) and never queued.
+This runner predicts in the caller's thread (evaluation uses it); :class:`~.async_runner.AsyncPolicyRunner`
+predicts in the background so a robot's control loop does not stall.
 """
 
 from __future__ import annotations
 
+import time
 from collections import deque
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 
 from ..data.images import to_policy_images
-from .audio_buffer import StereoRingBuffer
+from .audio_buffer import StereoRingBuffer, check_sample_rate
+from .errors import ObservationError, UnsafeActionError
+
+
+@dataclass
+class ChunkRecord:
+    """One predicted chunk: when it was asked for and used (control steps of the episode), how long it took."""
+
+    index: int
+    requested_at_step: int
+    used_from_step: int | None = None  # None: discarded (it arrived after all its steps had passed)
+    latency_s: float = float("nan")  # from the request to the chunk being ready
+    dropped_steps: int = 0  # leading steps of the chunk whose time had already passed when it arrived
+
+
+@dataclass
+class RunnerStats:
+    chunks: int
+    latency_median_s: float
+    latency_max_s: float
+    stalls: int  # control steps after an episode's first that found the action queue empty and waited
+    stall_wait_s: float  # total time those steps waited
+    dropped_steps: int
+    discarded_chunks: int
+    threshold: int | None = None  # async only: queue length at which the next chunk is requested
+    records: list[ChunkRecord] = field(default_factory=list, repr=False)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("records")
+        return d
+
+
+@dataclass
+class _Observation:
+    """A checked observation, ready to be stored."""
+
+    state: np.ndarray
+    image: np.ndarray | None
+    audio: np.ndarray | None
+
+
+def _numeric_array(key: str, value, what: str) -> np.ndarray:
+    try:
+        x = np.array(value)  # a copy: a camera or driver may reuse its buffer after the call
+    except (ValueError, TypeError) as exc:
+        raise ObservationError(f"observation {key!r} is not an array ({exc}); expected {what}") from None
+    if x.dtype.kind not in "biuf":
+        raise ObservationError(f"observation {key!r}: expected {what}, got dtype {x.dtype}")
+    return x
 
 
 class PolicyRunner:
@@ -30,11 +87,16 @@ class PolicyRunner:
         self.policy = policy.to(device).eval()
         self.device = torch.device(device)
         self.obs_spec, self.action_spec = spec.observation, spec.action
-        self.n_action_steps = n_action_steps or spec.action.n_action_steps
-        if not 1 <= self.n_action_steps <= spec.action.horizon:
-            raise ValueError(f"n_action_steps must be in [1, {spec.action.horizon}], got {self.n_action_steps}")
+        horizon = spec.action.horizon
+        if n_action_steps is None:
+            n_action_steps = spec.action.n_action_steps
+        if isinstance(n_action_steps, bool) or not isinstance(n_action_steps, (int, np.integer)) \
+                or not 1 <= n_action_steps <= horizon:
+            raise ValueError(f"n_action_steps must be in [1, {horizon}], got {n_action_steps!r}")
+        self.n_action_steps = int(n_action_steps)
         self.audio = StereoRingBuffer(
-            self.obs_spec.audio_channels, audio_rate, self.obs_spec.audio_seconds, self.obs_spec.audio_rate
+            self.obs_spec.audio_channels, check_sample_rate("PolicyRunner audio_rate", audio_rate),
+            self.obs_spec.audio_seconds, self.obs_spec.audio_rate,
         )
         self.uses_vision = policy.vision is not None
         self.uses_audio = policy.audio is not None
@@ -43,6 +105,7 @@ class PolicyRunner:
         self.reset()
 
     def reset(self) -> None:
+        """Start an episode: empty histories and queue, the seed's generator, fresh stats."""
         self._images: deque = deque(maxlen=self.obs_spec.n_obs_steps)
         self._states: deque = deque(maxlen=self.obs_spec.n_obs_steps)
         self._actions: deque = deque()
@@ -51,42 +114,151 @@ class PolicyRunner:
         if self.seed is not None:
             self.generator.manual_seed(self.seed)
         self.chunks_predicted = 0
+        self.steps = 0  # observations taken this episode; the current one is step ``steps - 1``
+        self.records: list[ChunkRecord] = []
+        self._stalls = 0
+        self._stall_wait = 0.0
+        self._discarded = 0
 
-    def _push(self, obs: dict, audio_rate: int | None) -> None:
-        if "audio" in obs:
-            self.audio.push(obs["audio"], audio_rate or self.audio.input_rate)
-        state = np.asarray(obs["state"], dtype=np.float32)
-        if state.shape != (self.obs_spec.state_dim,):
-            raise ValueError(f"observation 'state': expected [{self.obs_spec.state_dim}], got {list(state.shape)}")
-        image = obs.get("image")
-        if self.uses_vision and image is None:
-            raise ValueError("this policy sees images, but the observation has no 'image'")
+    # -- observations ----------------------------------------------------------------------------------
+    def check_observation(self, obs, audio_rate: int | None = None) -> _Observation:
+        """Check every part of ``obs`` and return it converted; nothing of the runner changes."""
+        if not isinstance(obs, Mapping):
+            raise ObservationError(f"observation must be a dict with 'state' (and 'image', 'audio'), got {type(obs).__name__}")
+        d = self.obs_spec.state_dim
+        if "state" not in obs:
+            raise ObservationError(f"observation has no 'state' (it has: {', '.join(sorted(map(str, obs))) or 'nothing'})")
+        state = _numeric_array("state", obs["state"], f"[{d}] numbers").astype(np.float32)
+        if state.shape != (d,):
+            raise ObservationError(f"observation 'state': expected [{d}], got {list(state.shape)}")
+        if not np.isfinite(state).all():
+            raise ObservationError(f"observation 'state' contains NaN or Inf values: {state.tolist()}")
+
+        image = None
+        if self.uses_vision:
+            if obs.get("image") is None:
+                raise ObservationError("this policy sees images, but the observation has no 'image'")
+            image = _numeric_array("image", obs["image"], "uint8 [H, W, 3] RGB")
+            if image.ndim != 3 or image.shape[-1] != 3 or 0 in image.shape:
+                raise ObservationError(f"observation 'image': expected uint8 [H, W, 3] RGB, got shape {list(image.shape)}")
+            if image.dtype != np.uint8:
+                raise ObservationError(
+                    f"observation 'image': expected uint8 [H, W, 3] (0-255), got dtype {image.dtype}; pass uint8 "
+                    "(a float image in [0, 1] would be read as 0-255 and seen as black: convert it with "
+                    "(img * 255).round().astype(np.uint8))"
+                )
+            if self._images and self._images[-1].shape != image.shape:
+                raise ObservationError(
+                    f"observation 'image': shape {list(image.shape)} differs from the previous frame's "
+                    f"{list(self._images[-1].shape)} (the camera's size must not change within an episode)"
+                )
+
+        block = None
+        if self.uses_audio:
+            if "audio" not in obs or obs["audio"] is None:
+                raise ObservationError(
+                    "this policy hears audio, but the observation has no 'audio' (pass the block recorded since the "
+                    "last step, [channels, n]; without it the policy would hear silence)"
+                )
+            rate = self.audio.input_rate if audio_rate is None else audio_rate
+            block = self.audio.check_block(obs["audio"], rate)
+        elif audio_rate is not None:
+            check_sample_rate("select_action audio_rate", audio_rate)
+        return _Observation(state, image, block)
+
+    def _commit(self, o: _Observation) -> None:
+        if o.audio is not None:
+            self.audio.append(o.audio)
         if not self._states:  # fill the history with the first observation, as the training windows do
             for _ in range(self.obs_spec.n_obs_steps - 1):
-                self._states.append(state)
-                self._images.append(image)
-        self._states.append(state)
-        self._images.append(image)
+                self._states.append(o.state)
+                self._images.append(o.image)
+        self._states.append(o.state)
+        self._images.append(o.image)
+        self.steps += 1
 
-    def observation_batch(self) -> dict[str, torch.Tensor]:
-        batch = {"state": torch.from_numpy(np.stack(self._states))[None]}
+    def _push(self, obs: dict, audio_rate: int | None) -> None:
+        self._commit(self.check_observation(obs, audio_rate))
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Copies of what the next chunk is conditioned on (cheap; safe to hand to another thread)."""
+        snap = {"state": np.stack(self._states)}
         if self.uses_vision:
-            frames = np.stack(self._images)  # [T, H, W, 3] uint8
-            batch["image"] = to_policy_images(torch.from_numpy(frames), self.obs_spec.image_size)[None]
+            snap["image"] = np.stack(self._images)  # [T, H, W, 3] uint8
         if self.uses_audio:
-            batch["audio"] = self.audio.window()[None]
+            snap["audio"] = self.audio.snapshot()
+        return snap
+
+    def batch_from(self, snap: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        batch = {"state": torch.from_numpy(snap["state"])[None]}
+        if "image" in snap:
+            batch["image"] = to_policy_images(torch.from_numpy(snap["image"]), self.obs_spec.image_size)[None]
+        if "audio" in snap:
+            batch["audio"] = self.audio.window_of(snap["audio"])[None]
         return {k: v.to(self.device) for k, v in batch.items()}
 
-    def predict_chunk(self) -> np.ndarray:
-        batch = self.observation_batch()
+    def observation_batch(self) -> dict[str, torch.Tensor]:
+        return self.batch_from(self.snapshot())
+
+    # -- prediction ------------------------------------------------------------------------------------
+    def _predict(self, snap: dict[str, np.ndarray]) -> np.ndarray:
+        """One chunk ``[horizon, dim]`` from a snapshot, checked before anyone can execute it."""
+        batch = self.batch_from(snap)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast_bf16):
             actions = self.policy.predict_action_chunk(batch, generator=self.generator)
+        index = self.chunks_predicted
         self.chunks_predicted += 1
-        return actions[0].float().cpu().numpy()
+        chunk = torch.as_tensor(actions)[0].float().cpu().numpy()
+        a = self.action_spec
+        if chunk.shape != (a.horizon, a.dim):
+            raise UnsafeActionError(
+                f"chunk {index}: the policy predicted shape {list(chunk.shape)}, expected [{a.horizon}, {a.dim}]"
+            )
+        bad = ~np.isfinite(chunk).all(axis=1)
+        if bad.any():
+            raise UnsafeActionError(
+                f"chunk {index}: the policy predicted NaN/Inf actions at steps {np.flatnonzero(bad).tolist()} of "
+                f"{a.horizon}; nothing was sent to the arm (check the checkpoint's weights and normaliser)"
+            )
+        return chunk
+
+    def predict_chunk(self) -> np.ndarray:
+        """A chunk for the current observation history, in this thread (its latency is recorded)."""
+        rec = ChunkRecord(index=len(self.records), requested_at_step=max(self.steps - 1, 0))
+        t0 = time.perf_counter()
+        chunk = self._predict(self.snapshot())
+        rec.latency_s = time.perf_counter() - t0
+        self.records.append(rec)
+        return chunk
 
     def select_action(self, obs: dict, audio_rate: int | None = None) -> np.ndarray:
         """Take this step's observation (image HxWx3 uint8, state [D], audio block [C, n]) -> one action."""
         self._push(obs, audio_rate)
         if not self._actions:
-            self._actions.extend(self.predict_chunk()[: self.n_action_steps])
+            t0 = time.perf_counter()
+            chunk = self.predict_chunk()
+            self.records[-1].used_from_step = self.steps - 1
+            if self.steps > 1:  # the loop waited for this chunk mid-episode
+                self._stalls += 1
+                self._stall_wait += time.perf_counter() - t0
+            self._actions.extend(chunk[: self.n_action_steps])
         return self._actions.popleft()
+
+    # -- stats -----------------------------------------------------------------------------------------
+    def _threshold(self) -> int | None:
+        return None
+
+    def stats(self) -> RunnerStats:
+        """Latency and stall figures of this episode (since the last :meth:`reset`)."""
+        lat = [r.latency_s for r in self.records if np.isfinite(r.latency_s)]
+        return RunnerStats(
+            chunks=len(self.records),
+            latency_median_s=float(np.median(lat)) if lat else float("nan"),
+            latency_max_s=float(np.max(lat)) if lat else float("nan"),
+            stalls=self._stalls,
+            stall_wait_s=self._stall_wait,
+            dropped_steps=sum(r.dropped_steps for r in self.records),
+            discarded_chunks=self._discarded,
+            threshold=self._threshold(),
+            records=list(self.records),
+        )

@@ -1,0 +1,164 @@
+"""``AsyncPolicyRunner``: the next chunk is predicted in the background while the current one executes.
+
+On a robot the control loop calls :meth:`select_action` at the control rate and must not wait for the policy.
+When the action queue falls to ``threshold`` steps, a snapshot of the latest observation history is handed to
+one worker thread, which predicts a chunk while the queue keeps draining. The chunk was conditioned on the
+observation of the step it was requested at (its step 0 is that step); when it arrives ``m`` control steps
+later, its first ``m`` steps are dropped (their time has passed) and the next ``n_action_steps`` (as many as the
+horizon holds) replace the queue. So a forward shorter than ``n_action_steps / control_rate`` never leaves the
+queue empty once the threshold has learnt the latency. The threshold,
+unless fixed, follows the measured latency: ``ceil(latency * control_rate) + margin_steps`` with the latency the
+largest of the last few chunks', so a request is made early enough for the chunk to arrive before the queue runs
+dry. Time is counted in control steps (calls of :meth:`select_action`), so the loop must call it at the control
+rate for the threshold to mean what it says.
+
+The policy only ever runs in the worker thread (one forward at a time, the runner's generator used there alone);
+observations are copied when taken and when snapshotted, so the caller may reuse its buffers. An error of the
+worker (an :class:`~.errors.UnsafeActionError` for a NaN chunk, say) is raised by the next :meth:`select_action`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .runner import ChunkRecord, PolicyRunner
+
+
+@dataclass
+class _Pending:
+    future: Future
+    step: int  # the control step whose observation the chunk is conditioned on
+    t_request: float
+
+
+class AsyncPolicyRunner(PolicyRunner):
+    def __init__(
+        self,
+        policy,
+        audio_rate: int = 48000,
+        n_action_steps: int | None = None,
+        *,
+        control_rate: float | None = None,
+        threshold: int | None = None,
+        margin_steps: int = 1,
+        latency_window: int = 5,
+        **kwargs,
+    ):
+        """``control_rate`` (Hz) defaults to the spec's; ``threshold`` fixes the queue length that triggers a
+        request (in ``[0, n_action_steps - 1]``), else it is chosen from the measured latency."""
+        super().__init__(policy, audio_rate=audio_rate, n_action_steps=n_action_steps, **kwargs)
+        rate = self.obs_spec.control_rate if control_rate is None else control_rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(rate) or rate <= 0:
+            raise ValueError(f"control_rate must be a positive number of Hz, got {control_rate!r}")
+        self.control_rate = float(rate)
+        hi = self.n_action_steps - 1
+        if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, np.integer))
+                                      or not 0 <= threshold <= hi):
+            raise ValueError(f"threshold must be an int in [0, n_action_steps - 1 = {hi}], got {threshold!r}")
+        for name, v, lo in (("margin_steps", margin_steps, 0), ("latency_window", latency_window, 1)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+        self.fixed_threshold = None if threshold is None else int(threshold)
+        self.margin_steps, self.latency_window = int(margin_steps), int(latency_window)
+        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(max_workers=1, thread_name_prefix="soundact-policy")
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    def _drain(self) -> None:
+        """Wait for an in-flight forward and forget it (it must not touch the next episode's generator)."""
+        pending = getattr(self, "_pending", None)
+        self._pending = None
+        if pending is not None:
+            try:
+                pending.future.result()
+            except Exception:  # a failed chunk of an episode being abandoned is of no use to anyone
+                pass
+
+    def reset(self) -> None:
+        self._drain()
+        super().reset()
+
+    def close(self) -> None:
+        """Stop the worker thread (after any forward in flight)."""
+        self._drain()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- the queue -------------------------------------------------------------------------------------
+    def _threshold(self) -> int:
+        if self.fixed_threshold is not None:
+            return self.fixed_threshold
+        recent = [r.latency_s for r in self.records[-self.latency_window:]]
+        if not recent:
+            return self.n_action_steps - 1  # nothing measured yet: ask as early as possible
+        k = math.ceil(max(recent) * self.control_rate) + self.margin_steps
+        return max(0, min(k, self.n_action_steps - 1))
+
+    def _work(self, snap: dict) -> tuple[np.ndarray, float]:
+        chunk = self._predict(snap)
+        return chunk, time.perf_counter()  # ready time taken here: the main thread may notice it later
+
+    def _request(self, step: int) -> None:
+        if self._executor is None:
+            raise RuntimeError("AsyncPolicyRunner was closed; build a new one")
+        snap = self.snapshot()
+        self._pending = _Pending(self._executor.submit(self._work, snap), step, time.perf_counter())
+
+    def _integrate(self, step: int) -> None:
+        """Take the pending chunk (waiting for it if need be); its steps before ``step`` are dropped."""
+        pending, self._pending = self._pending, None
+        chunk, t_ready = pending.future.result()  # re-raises the worker's error here, in the control loop
+        m = step - pending.step
+        rec = ChunkRecord(index=len(self.records), requested_at_step=pending.step,
+                          latency_s=t_ready - pending.t_request)
+        self.records.append(rec)
+        # n_action_steps from the step that is now: the actions are as far ahead of their observation as in a
+        # synchronous loop that waited for the chunk; the chunk's later steps are its plan for those times
+        rest = chunk[m: m + self.n_action_steps]
+        if len(rest) == 0:  # every step of the chunk is in the past
+            self._discarded += 1
+            return
+        rec.used_from_step, rec.dropped_steps = step, m
+        self._actions = deque(rest)
+
+    def predict_chunk(self) -> np.ndarray:
+        """A chunk for the current history, predicted in the worker thread (waits for it)."""
+        self._drain()
+        t0 = time.perf_counter()
+        chunk, t_ready = self._executor.submit(self._work, self.snapshot()).result()
+        self.records.append(ChunkRecord(index=len(self.records), requested_at_step=max(self.steps - 1, 0),
+                                        latency_s=t_ready - t0))
+        return chunk
+
+    def select_action(self, obs: dict, audio_rate: int | None = None) -> np.ndarray:
+        """Take this step's observation -> one action, without waiting for the policy unless the queue is empty."""
+        self._push(obs, audio_rate)
+        step = self.steps - 1
+        if self._pending is not None and self._pending.future.done():
+            self._integrate(step)
+        if not self._actions:
+            t0 = time.perf_counter()
+            while not self._actions:
+                if self._pending is None:
+                    self._request(step)
+                self._integrate(step)
+            if step > 0:  # the episode's first step always waits for its first chunk; later ones should not
+                self._stalls += 1
+                self._stall_wait += time.perf_counter() - t0
+        action = self._actions.popleft()
+        if self._pending is None and len(self._actions) <= self._threshold():
+            self._request(step)
+        return action
