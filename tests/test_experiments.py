@@ -53,22 +53,51 @@ def test_evaluation_is_deterministic_and_counts_episodes(sim_data, tmp_path):
 
 
 def test_the_matrix_writes_its_table_and_skips_finished_work(sim_data, tmp_path):
+    import csv
+    import math
+
+    import numpy as np
+
     rows = [Row("1 test", "Audio-Only", "audio_only", "in_distribution", (0.73, 0.15, 0.17, 0.12)),
             Row("1 test", "Vision-Only", "vision_only", "in_distribution", None)]
-    kwargs = dict(specs_dir=SPECS, profile=CPU_PROFILE, overlay=TINY, seeds=(0,), rows=rows, max_steps=2,
-                  max_episodes=1, max_episode_steps=8, progress=False)
+    kwargs = dict(specs_dir=SPECS, profile=CPU_PROFILE, overlay=TINY, seeds=(0, 1), rows=rows, max_steps=2,
+                  max_episodes=1, max_episode_steps=8, fresh_episodes=2, progress=False)
     table = run_matrix(sim_data, tmp_path, **kwargs)
     assert [r["method"] for r in table] == ["Audio-Only", "Vision-Only"]
     assert table[0]["paper_sr"] == "0.73 ± 0.15" and table[1]["paper_sr"] == ""
-    assert all(0.0 <= r["sr_mean"] <= 1.0 and r["sr_std"] == 0.0 for r in table)
+    for r in table:
+        # 1 fixed + 2 fresh episodes per seed, pooled over the two seeds
+        assert r["episodes"] == 6 and r["left_n"] + r["right_n"] == 6 and r["left_k"] + r["right_k"] == r["sr_k"]
+        assert 0.0 <= r["sr_lo"] <= r["sr_k"] / 6 <= r["sr_hi"] <= 1.0
+        # the spread is the sample std over the two seeds' rates, read back from the files on disk
+        per_seed = []
+        for seed in (0, 1):
+            eps = [e for f in sorted(tmp_path.glob(f"runs/{r['spec']}-seed{seed}/eval-*.json"))
+                   for e in json.loads(f.read_text())["episodes"]]
+            per_seed.append(np.mean([e["success"] for e in eps]))
+        assert r["sr_mean"] == pytest.approx(np.mean(per_seed))
+        assert r["sr_std"] == pytest.approx(np.std(per_seed, ddof=1))
+    fresh = json.loads((tmp_path / "runs/audio_only-seed1/eval-in_distribution-fresh.json").read_text())
+    assert [e["scenario"] for e in fresh["episodes"]] == ["in_distribution-fresh/00-left", "in_distribution-fresh/01-right"]
     paths = write_table(table, tmp_path)
-    assert "| Audio-Only |" in paths["md"].read_text()
+    md = paths["md"].read_text()
+    assert "| Audio-Only |" in md and "sample std (ddof = 1" in md and "plus 2 fresh ones per seed" in md and "| 6 | " in md
     assert paths["png"].stat().st_size > 0 and paths["csv"].read_text().startswith("group,method")
+    verdict_rows = list(csv.DictReader(paths["verdicts_csv"].open()))
+    a2 = next(v for v in verdict_rows if v["claim"] == "(a) 2")
+    assert a2["verdict"] in ("holds", "reversed", "within noise") and "audio_only" in a2["left"]
+    assert next(v for v in verdict_rows if v["claim"] == "(a) 1")["verdict"] == "not run"  # no ours row here
+    assert "| (a) 2 |" in paths["verdicts_md"].read_text()
     # a second run trains and evaluates nothing: everything is on disk
     done = {p: p.stat().st_mtime_ns for p in tmp_path.glob("runs/*/*.json")}
-    assert len(done) == 4
+    assert len(done) == 12  # 2 specs x 2 seeds x (done, fixed, fresh)
     assert run_matrix(sim_data, tmp_path, **kwargs) == table
     assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("runs/*/*.json")} == done
+    # without fresh episodes the fixed ones alone make the cell; the fresh files stay as they were
+    alone = run_matrix(sim_data, tmp_path, **dict(kwargs, fresh_episodes=0, seeds=(0,)))
+    assert all(r["episodes"] == 1 and math.isnan(r["sr_std"]) for r in alone)
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("runs/*/*.json")} == done
+    assert "± –" in write_table(alone, tmp_path / "one")["md"].read_text()
 
 
 @pytest.mark.slow

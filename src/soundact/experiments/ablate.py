@@ -1,23 +1,32 @@
-"""The ablation matrix of Table I: train every spec with several seeds, evaluate each row's setting,
-write the table (markdown and CSV, mean +- std over seeds, the paper's figures beside ours) and a bar plot.
+"""The ablation matrix of Table I: train every spec with several seeds, evaluate each row's setting, and write
+the table (markdown and CSV), the verdicts on the paper's orderings (:mod:`.claims`) and a bar plot.
 
-Every finished piece is kept on disk (``runs/<spec>-seed<k>/done.json``, ``eval-<setting>.json``), so the
-command can be stopped and run again: it skips what is done and resumes an interrupted training run.
+A cell (spec x setting) is reported as the paper does, mean ± sample std over seeds, and also with a 95 % Wilson
+interval over all its episodes pooled and the successes per side. In distribution, each seed's policy also runs
+``fresh_episodes`` episodes drawn like the training ones (seeds the dataset never used), because the paper's ten
+fixed episodes alone move in steps of 0.1.
+
+Every finished piece is kept on disk (``runs/<spec>-seed<k>/done.json``, ``eval-<setting>.json``,
+``eval-in_distribution-fresh.json``), so the command can be stopped and run again: it skips what is done and
+resumes an interrupted training run.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..checkpoint import load_policy
-from ..specs import BUILTIN_SPECS, apply_profile, find_spec_file, load_spec, read_yaml, resolve_spec
+from ..specs import BUILTIN_SPECS, load_spec
 from ..train.trainer import train
+from .claims import Counts, verdicts, write_verdicts
 from .evaluate import evaluate
+from .stats import sample_std, wilson
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,7 @@ TABLE_I = [
     Row(A, "Audio-Only (Stereo)", "audio_only", "in_distribution", (0.73, 0.15, 0.17, 0.12)),
     Row(A, "Audio-Visual (Mono)", "av_mono", "in_distribution", (0.67, 0.15, 0.47, 0.15)),
     Row(A, "Stereo Audio-Visual (Ours)", "ours", "in_distribution", (1.00, 0.00, 0.70, 0.20)),
+    Row(A, "Ours with token fusion (extra row)", "ours_tokens", "in_distribution", None),
     Row(B, "Log-Mel Spectrogram", "log_mel", "in_distribution", (0.37, 0.31, 0.27, 0.12)),
     Row(B, "4-Ch Spectrogram (Mag & Phase)", "mag_phase_4ch", "in_distribution", (0.17, 0.06, 0.13, 0.06)),
     Row(B, "2-Ch Spectrogram (Ours)", "ours", "in_distribution", (1.00, 0.00, 0.70, 0.20)),
@@ -49,9 +59,27 @@ TABLE_I = [
     Row(E, "Stereo Audio-Visual (Ours)", "ours", "random_init", (0.80, 0.10, 0.43, 0.06)),
 ]
 
+FRESH_SETTING = "in_distribution"  # the only setting drawn like the training data, so the only one to widen
+FRESH_FIRST_SEED = 100_000  # below the fixed sets' 1 000 000+, above any dataset of ordinary size
+FRESH_SEED_STRIDE = 10_000  # training seed k draws from FRESH_FIRST_SEED + k * stride on
+
 
 def _fmt(mean: float, std: float) -> str:
-    return f"{mean:.2f} ± {std:.2f}"
+    return f"{mean:.2f} ± {'–' if math.isnan(std) else f'{std:.2f}'}"
+
+
+def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = frozenset()) -> list:
+    """``n`` in-distribution episodes (alternating left, right) for training seed ``training_seed``'s policy,
+    with scenario seeds outside ``exclude`` (the dataset's)."""
+    from ..sim.scenarios import sample_training_scenario
+
+    out, s = [], FRESH_FIRST_SEED + training_seed * FRESH_SEED_STRIDE
+    while len(out) < n:
+        if s not in exclude:
+            side = ("left", "right")[len(out) % 2]
+            out.append(replace(sample_training_scenario(s, side=side), name=f"{FRESH_SETTING}-fresh/{len(out):02d}-{side}"))
+        s += 1
+    return out
 
 
 def run_matrix(
@@ -66,16 +94,33 @@ def run_matrix(
     max_steps: int | None = None,
     max_episodes: int | None = None,
     max_episode_steps: int | None = None,
-    overlay: dict | None = None,
+    fresh_episodes: int = 40,
+    overlay: str | Path | dict | None = None,
     progress: bool = True,
 ) -> list[dict]:
-    """Train and evaluate what ``rows`` need; ``overlay`` is a further profile (a dict) for tests."""
+    """Train and evaluate what ``rows`` need; one dict per row (see :func:`write_table`).
+
+    ``fresh_episodes`` in-distribution episodes per seed besides the ten fixed ones (0: none); ``max_episodes``
+    caps the fixed ones. ``overlay`` is a further profile (a name, path or dict; tests: ``tiny``).
+    """
+    if fresh_episodes < 0:
+        raise ValueError(f"fresh_episodes must be >= 0, got {fresh_episodes}")
+    if not seeds:
+        raise ValueError("seeds: need at least one training seed")
+    from ..sim.scenarios import scenario_set
+
     rows = rows or TABLE_I
     out = Path(out)
     needed: dict[str, set[str]] = {}
     for r in rows:
         needed.setdefault(r.spec, set()).add(r.setting)
-    scores: dict[tuple[str, str, int], tuple[float, float]] = {}
+    exclude = _training_seeds(data) if fresh_episodes else set()
+    image_size = _dataset_image_size(data)
+    eval_kwargs = dict(device=device or "cpu", image_size=image_size, progress=progress,
+                       max_episode_steps=max_episode_steps)
+    # outcomes[(spec, setting, seed)] = [(success, precise, side, fresh), ...]
+    outcomes: dict[tuple[str, str, int], list[tuple[bool, bool, str, bool]]] = {}
+    steps: dict[str, set[int]] = {}
     for spec_name, settings in needed.items():
         base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
         for seed in seeds:
@@ -85,37 +130,61 @@ def run_matrix(
             if not done.exists():
                 result = train(spec, data, run_dir, device=device, max_steps=max_steps, progress=progress)
                 done.write_text(json.dumps({"steps": result.steps, "final_loss": result.final_loss}))
+            steps.setdefault(spec_name, set()).add(int(json.loads(done.read_text())["steps"]))
             policy = None
             for setting in sorted(settings):
-                res_file = run_dir / f"eval-{setting}.json"
-                if not res_file.exists():
-                    policy = policy or load_policy(run_dir, device=device or "cpu")
-                    report = evaluate(policy, setting, max_episodes=max_episodes, device=device or "cpu",
-                                      image_size=_dataset_image_size(data), progress=progress,
-                                      max_episode_steps=max_episode_steps)
-                    res_file.write_text(json.dumps(report.to_json(), indent=2))
-                res = json.loads(res_file.read_text())
-                scores[(spec_name, setting, seed)] = (res["sr"], res["psr"])
-    table = []
-    for r in rows:
-        vals = np.array([scores[(r.spec, r.setting, s)] for s in seeds])
-        table.append({
-            "group": r.group, "method": r.label, "spec": r.spec, "setting": r.setting, "seeds": len(seeds),
-            "sr_mean": float(vals[:, 0].mean()), "sr_std": float(vals[:, 0].std()),
-            "psr_mean": float(vals[:, 1].mean()), "psr_std": float(vals[:, 1].std()),
-            "paper_sr": _fmt(r.paper[0], r.paper[1]) if r.paper else "",
-            "paper_psr": _fmt(r.paper[2], r.paper[3]) if r.paper else "",
-        })
-    return table
+                jobs = [(run_dir / f"eval-{setting}.json", scenario_set(setting)[:max_episodes], False)]
+                if setting == FRESH_SETTING and fresh_episodes:
+                    jobs.append((run_dir / f"eval-{setting}-fresh.json",
+                                 fresh_scenarios(fresh_episodes, seed, exclude), True))
+                cell = outcomes.setdefault((spec_name, setting, seed), [])
+                for res_file, scenarios, is_fresh in jobs:
+                    res = json.loads(res_file.read_text()) if res_file.exists() else None
+                    if res is None or [e["seed"] for e in res["episodes"]] != [s.seed for s in scenarios]:
+                        # missing, or from another episode count: (re)run it
+                        policy = policy or load_policy(run_dir, device=device or "cpu")
+                        res = evaluate(policy, setting, scenarios=scenarios, **eval_kwargs).to_json()
+                        res_file.write_text(json.dumps(res, indent=2))
+                    side = {s.seed: s.clock_side for s in scenarios}
+                    cell += [(bool(e["success"]), bool(e["precise_success"]), side[e["seed"]], is_fresh)
+                             for e in res["episodes"]]
+    return [_table_row(r, [outcomes[(r.spec, r.setting, s)] for s in seeds], steps[r.spec]) for r in rows]
 
 
-def _spec(path: Path, profile, overlay: dict | None):
-    if overlay is None:
-        return load_spec(path, profile=profile)
-    raw = read_yaml(path)
-    if profile is not None:
-        raw = apply_profile(raw, read_yaml(find_spec_file(profile, profile=True)))
-    return resolve_spec(apply_profile(raw, overlay), f"{path} (+ profile, overlay)")
+def _table_row(r: Row, per_seed: list[list[tuple[bool, bool, str, bool]]], steps: set[int]) -> dict:
+    pooled = [e for eps in per_seed for e in eps]
+    n = len(pooled)
+    sr_k, psr_k = sum(e[0] for e in pooled), sum(e[1] for e in pooled)
+    sr = [np.mean([e[0] for e in eps]) for eps in per_seed]
+    psr = [np.mean([e[1] for e in eps]) for eps in per_seed]
+    fixed = [np.mean([e[0] for e in eps if not e[3]]) for eps in per_seed]
+    sr_lo, sr_hi = wilson(sr_k, n)
+    psr_lo, psr_hi = wilson(psr_k, n)
+    row = {
+        "group": r.group, "method": r.label, "spec": r.spec, "setting": r.setting, "seeds": len(per_seed),
+        "steps": "/".join(str(s) for s in sorted(steps)),
+        "sr_mean": float(np.mean(sr)), "sr_std": sample_std(sr),
+        "psr_mean": float(np.mean(psr)), "psr_std": sample_std(psr),
+        "sr_fixed_mean": float(np.mean(fixed)),
+        "episodes": n, "fresh_per_seed": sum(e[3] for e in per_seed[0]), "sr_k": sr_k, "psr_k": psr_k,
+        "sr_lo": sr_lo, "sr_hi": sr_hi, "psr_lo": psr_lo, "psr_hi": psr_hi,
+    }
+    for side in ("left", "right"):
+        eps = [e for e in pooled if e[2] == side]
+        row[f"{side}_k"], row[f"{side}_n"] = sum(e[0] for e in eps), len(eps)
+    row["paper_sr"] = _fmt(r.paper[0], r.paper[1]) if r.paper else ""
+    row["paper_psr"] = _fmt(r.paper[2], r.paper[3]) if r.paper else ""
+    return row
+
+
+def cells(table: list[dict]) -> dict[tuple[str, str], Counts]:
+    """The pooled counts of each (spec, setting) in a table (a spec's row appears once per group it is in)."""
+    return {(r["spec"], r["setting"]): Counts(int(r["episodes"]), int(r["sr_k"]), int(r["psr_k"])) for r in table}
+
+
+def _spec(path: Path, profile, overlay):
+    # profile and overlay: each a YAML path, a built-in profile name or a mapping, applied in that order
+    return load_spec(path, *[o for o in (profile, overlay) if o is not None])
 
 
 def _dataset_image_size(data) -> int | None:
@@ -125,7 +194,21 @@ def _dataset_image_size(data) -> int | None:
     return int(shape[0]) if shape else None
 
 
+def _training_seeds(data) -> set[int]:
+    """The scenario seeds of the dataset's episodes (``collect`` records each), so fresh episodes avoid them."""
+    from ..data.store import EpisodeStore
+
+    store = EpisodeStore.open(data)
+    seeds = set()
+    for i in range(store.num_episodes):
+        s = store.episode_info(i).get("seed")
+        if isinstance(s, int) and not isinstance(s, bool):
+            seeds.add(s)
+    return seeds
+
+
 def write_table(table: list[dict], out: str | Path, title: str = "Table I on the simulator") -> dict[str, Path]:
+    """``table.md``, ``table.csv``, ``table.png`` and the verdicts (``verdicts.md``, ``verdicts.csv``) in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "table.csv", "md": out / "table.md", "png": out / "table.png"}
@@ -133,17 +216,35 @@ def write_table(table: list[dict], out: str | Path, title: str = "Table I on the
         w = csv.DictWriter(fh, fieldnames=list(table[0]))
         w.writeheader()
         w.writerows(table)
-    lines = [f"# {title}", "", f"Mean ± std over {table[0]['seeds']} seed(s); the paper's figures beside ours.", ""]
+    seeds = table[0]["seeds"]
+    steps = sorted({s for r in table for s in str(r["steps"]).split("/")}, key=int)
+    fresh = max((int(r["fresh_per_seed"]) for r in table), default=0)
+    lines = [
+        f"# {title}", "",
+        f"SR, PSR: mean ± sample std (ddof = 1, as the paper) over {seeds} seed(s) of each seed's rate"
+        f"{'' if seeds > 1 else ' (one seed: no spread)'}; 95 %: Wilson interval over all episodes of the cell pooled "
+        f"over seeds (n); left, right: successes per side of the clock. Trained {'/'.join(steps)} optimizer "
+        "steps per run. The paper's figures (3 seeds, 10 episodes each) beside ours.",
+    ]
+    if fresh:
+        lines.append(f"In distribution: the fixed episodes plus {fresh} fresh ones per seed (drawn like the training "
+                     "ones, seeds the dataset never used); `sr_fixed_mean` in the CSV is the fixed ones alone.")
     group = None
     for row in table:
         if row["group"] != group:
             group = row["group"]
-            lines += ["", f"**{group}**", "", "| method | SR (ours) | PSR (ours) | SR (paper) | PSR (paper) |",
-                      "|---|---|---|---|---|"]
-        lines.append(f"| {row['method']} | {_fmt(row['sr_mean'], row['sr_std'])} | "
-                     f"{_fmt(row['psr_mean'], row['psr_std'])} | {row['paper_sr']} | {row['paper_psr']} |")
+            lines += ["", f"**{group}**", "",
+                      "| method | SR | SR 95 % | PSR | PSR 95 % | n | left | right | SR (paper) | PSR (paper) |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {row['method']} | {_fmt(row['sr_mean'], row['sr_std'])} | {row['sr_lo']:.2f}-{row['sr_hi']:.2f} | "
+            f"{_fmt(row['psr_mean'], row['psr_std'])} | {row['psr_lo']:.2f}-{row['psr_hi']:.2f} | {row['episodes']} | "
+            f"{row['left_k']}/{row['left_n']} | {row['right_k']}/{row['right_n']} | {row['paper_sr']} | "
+            f"{row['paper_psr']} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     _plot(table, paths["png"])
+    v = write_verdicts(verdicts(cells(table)), out)
+    paths["verdicts_md"], paths["verdicts_csv"] = v["md"], v["csv"]
     return paths
 
 
@@ -162,8 +263,9 @@ def _plot(table: list[dict], path: Path) -> None:
     labels = [f"{r['group'].split(':')[-1].strip()[:3]} {r['method']}" for r in table]
     x = np.arange(len(table))
     fig, ax = plt.subplots(figsize=(max(8, 0.7 * len(table)), 4.5))
-    ax.bar(x - 0.2, [r["sr_mean"] for r in table], 0.4, yerr=[r["sr_std"] for r in table], capsize=3, label="SR")
-    ax.bar(x + 0.2, [r["psr_mean"] for r in table], 0.4, yerr=[r["psr_std"] for r in table], capsize=3, label="PSR")
+    for dx, key, label in ((-0.2, "sr", "SR"), (0.2, "psr", "PSR")):
+        err = [0.0 if math.isnan(r[f"{key}_std"]) else r[f"{key}_std"] for r in table]  # one seed: no bar
+        ax.bar(x + dx, [r[f"{key}_mean"] for r in table], 0.4, yerr=err, capsize=3, label=label)
     # the paper's figures as black markers over the bars, where the row has them
     for dx, key, marker in ((-0.2, "paper_sr", "D"), (0.2, "paper_psr", "o")):
         pts = [(i, *_mean_std(r[key])) for i, r in enumerate(table) if r[key]]
@@ -175,7 +277,8 @@ def _plot(table: list[dict], path: Path) -> None:
     ax.set_ylim(0, 1.22)  # room for the legend above the bars
     ax.set_ylabel("rate")
     ax.legend(fontsize=8, ncol=4, loc="upper center")
-    ax.set_title("Table I on the simulator (bars: ours, mean ± std over seeds; markers: the paper)")
+    seeds = table[0]["seeds"]
+    ax.set_title(f"Table I on the simulator (bars: ours, mean ± sample std over {seeds} seed(s); markers: the paper)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
