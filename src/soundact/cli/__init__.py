@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from ..errors import SoundactError
@@ -28,14 +29,43 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="soundact", description="soundact: robot manipulation policies that hear in stereo and see through a wrist camera"
     )
+    loud = parser.add_mutually_exclusive_group()
+    loud.add_argument("-v", "--verbose", dest="log_verbosity", action="store_const", const=1, default=0,
+                      help="debug messages too")
+    loud.add_argument("-q", "--quiet", dest="log_verbosity", action="store_const", const=-1,
+                      help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(f"{__name__}.{name}").add_parser(sub)
     return parser
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is when a record arrives (tests and notebooks swap it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
+def configure_logging(verbosity: int = 0) -> None:
+    """soundact's own loggers to stderr: INFO by default, DEBUG with -v, WARNING with -q (other libraries'
+    loggers keep Python's default, warnings only)."""
+    logger = logging.getLogger("soundact")
+    logger.setLevel(logging.DEBUG if verbosity > 0 else logging.WARNING if verbosity < 0 else logging.INFO)
+    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+        logger.addHandler(handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    configure_logging(args.log_verbosity)
     try:
         return int(args.func(args) or 0)
     # every deliberate error is a SoundactError (a missing input file too); anything else is a bug: traceback
