@@ -85,6 +85,17 @@ def test_a_policy_slower_than_a_chunk_stalls_and_the_stalls_are_counted():
     assert stats.threshold == n - 1  # as early as it can
 
 
+def test_a_chunk_whose_steps_have_all_passed_is_discarded():
+    # n_action_steps = horizon and a request right after each chunk: a chunk that arrives after the whole
+    # queue ran out (16 steps later) has nothing left for the present, so a fresh one is predicted
+    policy = StepEchoPolicy(delay=0.1)
+    with AsyncPolicyRunner(policy, n_action_steps=16, control_rate=50.0, threshold=15) as runner:
+        actions = np.array([runner.select_action(_state_obs(s)) for s in range(20)])  # unpaced: far faster than 0.1 s
+        stats = runner.stats()
+    assert stats.discarded_chunks >= 1 and any(r.used_from_step is None for r in stats.records)
+    assert np.array_equal(actions[:, 0], np.arange(20))
+
+
 def test_threshold_follows_the_measured_latency():
     rate, n = 50.0, 12
     with AsyncPolicyRunner(StepEchoPolicy(delay=0.08), n_action_steps=n, control_rate=rate) as runner:
