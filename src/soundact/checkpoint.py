@@ -13,13 +13,13 @@ import json
 import operator
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from .errors import SoundactError
+from .errors import SoundactError, TrainingError
 from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
 
 MODEL_FILE = "model.safetensors"
@@ -115,10 +115,12 @@ def _check_finite(tensors: dict[str, torch.Tensor], where: str) -> None:
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu"):
     """Rebuild a policy from a checkpoint file (or a run folder holding ``model.safetensors``)."""
+    from .encoders.weights import pretrained_weights_replaced
     from .policy import SoundActPolicy
 
     spec, tensors, _ = read_policy_file(path)
-    policy = SoundActPolicy(spec)
+    with pretrained_weights_replaced():  # the checkpoint holds every weight: its spec's CLIP file is not needed
+        policy = SoundActPolicy(spec)
     load_state_strict(policy, tensors, str(path))
     return policy.to(device).eval()
 
@@ -175,3 +177,63 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
     if not ok:
         raise CheckpointError(f"{where}: step must be an int >= 0, got {step!r}")
     return state
+
+
+def check_run_dir(
+    run_dir: str | Path, spec_yaml: str, *, overwrite: bool = False, same: Callable[[str], bool] | None = None
+) -> dict[str, Any] | None:
+    """What training into ``run_dir`` would do: the training state to resume from, or None for a fresh run.
+
+    Refuses (:class:`~soundact.errors.TrainingError`) to resume a run of another spec, and to start afresh over
+    a trained model whose training state is gone (that would silently replace it) unless ``overwrite``.
+    ``same(saved_spec_yaml)`` says whether a saved run's spec is this one (default: the same YAML text).
+    Changes nothing on disk: a run that then fails to start has lost nothing.
+    """
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TrainingError(f"run folder {str(run_dir)!r} exists and is not a folder")
+    state_path, model_path = run_dir / STATE_FILE, run_dir / MODEL_FILE
+    if overwrite:
+        return None
+    if state_path.exists():
+        state = load_train_state(state_path)
+        if not (same(str(state["spec"])) if same else state["spec"] == spec_yaml):
+            raise TrainingError(
+                f"run folder {str(run_dir)!r} holds a run of a different spec, so it cannot be resumed with this one "
+                f"({_spec_difference(str(state['spec']), spec_yaml)}); train into a new --out, or pass --overwrite "
+                "(overwrite=True) to replace that run"
+            )
+        return state
+    if model_path.exists():
+        raise TrainingError(
+            f"run folder {str(run_dir)!r} holds a trained model ({MODEL_FILE}) but no {STATE_FILE} to resume from; "
+            "refusing to train over it: train into a new --out, or pass --overwrite (overwrite=True) to replace it"
+        )
+    return None
+
+
+def clear_run_dir(run_dir: str | Path, names: tuple[str, ...] = ()) -> None:
+    """Delete a previous run's checkpoint files (and ``names``) before a fresh run replaces it (``overwrite``)."""
+    for name in (STATE_FILE, MODEL_FILE, *names):
+        (Path(run_dir) / name).unlink(missing_ok=True)
+
+
+def _spec_difference(old: str, new: str) -> str:
+    """The first differing fields of two resolved specs (``training.lr: run 0.0001, this spec 0.0005``)."""
+    import yaml
+
+    def flat(node: Any, prefix: str = "") -> dict[str, Any]:
+        if isinstance(node, dict):
+            return {k: v for key, val in node.items() for k, v in flat(val, f"{prefix}{key}.").items()}
+        if isinstance(node, list) and node and all(isinstance(x, dict) for x in node):
+            return {k: v for i, val in enumerate(node) for k, v in flat(val, f"{prefix}{i}.").items()}
+        return {prefix[:-1]: node}
+
+    try:
+        a, b = flat(yaml.safe_load(old)), flat(yaml.safe_load(new))
+    except yaml.YAMLError:
+        return "the run's saved spec is not valid YAML"
+    skip = ("composed_from",)  # how a spec was put together is a record, not part of the policy
+    keys = [k for k in dict.fromkeys([*a, *b]) if not k.startswith(skip) and a.get(k, "<unset>") != b.get(k, "<unset>")]
+    shown = "; ".join(f"{k}: run {a.get(k, '<unset>')!r}, this spec {b.get(k, '<unset>')!r}" for k in keys[:4])
+    return (shown + ("; ..." if len(keys) > 4 else "")) if keys else "the specs differ"

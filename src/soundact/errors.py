@@ -8,8 +8,12 @@ This module imports nothing, so every other module can import it.
 
 from __future__ import annotations
 
-__all__ = ["SoundactError"]
+__all__ = ["SoundactError", "TrainingError"]
 
 
 class SoundactError(Exception):
     """Bad input or state the user can fix; the message says what was wrong and where (file, field, value)."""
+
+
+class TrainingError(SoundactError, ValueError):
+    """A training run that cannot start as asked: its run folder holds something else, or its arguments are invalid."""

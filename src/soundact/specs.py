@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import SoundactError
 from .registry import RegistryError, get_component
@@ -81,7 +81,7 @@ class TrainingSpec(StrictModel):
 
 
 class PolicySpec(StrictModel):
-    name: str = Field(description="a name for this configuration")
+    name: str = Field(description="a name for this configuration (letters, digits and . _ - @ +: it names the run folder)")
     description: str = ""
     width: int = Field(768, ge=8, description="feature width of every modality token and of the fused vector")
     observation: ObservationSpec = Field(default_factory=ObservationSpec)
@@ -92,6 +92,14 @@ class PolicySpec(StrictModel):
     head: ComponentSpec
     augmentations: list[ComponentSpec] = Field(default_factory=list)
     training: TrainingSpec = Field(default_factory=TrainingSpec)
+
+    @field_validator("name")
+    @classmethod
+    def _name_is_a_folder_name(cls, v: str) -> str:
+        # the name becomes runs/<name>: a separator or '..' would write the run outside the output folder
+        if not v or v.strip(".") == "" or not all(c.isascii() and (c.isalnum() or c in "._-@+") for c in v):
+            raise ValueError("must be letters, digits and . _ - @ + only, and not only dots (it names the run folder)")
+        return v
 
     @model_validator(mode="after")
     def _has_a_sense(self) -> "PolicySpec":

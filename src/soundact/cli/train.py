@@ -20,7 +20,7 @@ def run(args) -> int:
     out = Path(args.out or Path("runs") / spec.name)
     try:
         result = train(spec, args.data, out, device=args.device, max_steps=args.max_steps,
-                       num_workers=args.workers, progress=not args.no_progress)
+                       num_workers=args.workers, progress=not args.no_progress, overwrite=args.overwrite)
     except DatasetError as exc:
         raise CliError(str(exc)) from None
     print(f"trained {spec.name}: {result.steps} steps, final loss {result.final_loss:.4f}, "
@@ -38,6 +38,8 @@ def add_parser(sub) -> None:
     p.add_argument("--batch-size", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--max-steps", type=int, help="stop after this many optimizer steps")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in --out, replacing the run (trained model, training state, log) it holds")
     p.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: cuda if available)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--no-progress", action="store_true")

@@ -23,9 +23,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from ..checkpoint import MODEL_FILE, STATE_FILE, load_train_state, save_policy, save_train_state
+from ..checkpoint import MODEL_FILE, STATE_FILE, check_run_dir, clear_run_dir, save_policy, save_train_state
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
+from ..errors import TrainingError
 from ..policy import SoundActPolicy
 from ..precision import choose_precision
 from ..specs import PolicySpec, dump_spec
@@ -68,8 +69,14 @@ def train(
     num_workers: int = 0,
     progress: bool = True,
     log_every: int = 10,
+    overwrite: bool = False,
 ) -> TrainResult:
-    """Train ``spec`` on the dataset at ``data``; checkpoints and logs go to ``run_dir`` (resumed if present)."""
+    """Train ``spec`` on the dataset at ``data``; checkpoints and logs go to ``run_dir`` (resumed if present).
+
+    ``overwrite`` starts afresh over whatever run ``run_dir`` holds; without it a run of another spec, or a
+    trained model without its training state, is refused (:class:`~soundact.errors.TrainingError`)."""
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        raise TrainingError(f"max_steps must be an int >= 1 (or None for the spec's epochs), got {max_steps!r}")
     from diffusers.optimization import get_cosine_schedule_with_warmup
     from diffusers.training_utils import EMAModel
     from tqdm.auto import tqdm
@@ -93,9 +100,12 @@ def train(
         spec.training.precision = choice.precision
     t = spec.training
     _seed_everything(t.seed + rank)
+    # before the data is read: a run folder that cannot be used is refused first, and nothing is touched
+    state = check_run_dir(run_dir, dump_spec(spec), overwrite=overwrite)
 
     store = EpisodeStore.open(data)
-    dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store))
+    dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
+                                 silent_audio=spec.audio_encoder is None)  # only a policy that hears needs sound
     policy = SoundActPolicy(spec)
     fit_normalizer(policy, dataset)
     policy.to(dev)
@@ -113,12 +123,7 @@ def train(
 
     step = 0
     state_path = run_dir / STATE_FILE
-    if state_path.exists():
-        state = load_train_state(state_path)
-        if state.get("spec") != dump_spec(spec):
-            raise ValueError(
-                f"{run_dir} holds a run of a different spec; use a new run folder (or delete {state_path})"
-            )
+    if state is not None:
         policy.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["schedule"])
@@ -130,6 +135,8 @@ def train(
             log.info("resumed %s at step %d", run_dir, step)
     elif rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
+        if overwrite:
+            clear_run_dir(run_dir, (METRICS_FILE,))
         (run_dir / SPEC_FILE).write_text(dump_spec(spec))
 
     model = policy
@@ -155,11 +162,12 @@ def train(
     metrics_path = run_dir / METRICS_FILE
     if rank == 0 and step and metrics_path.exists():
         _drop_rows_after(metrics_path, step)  # rows logged after the checkpoint we resumed from
-    new_log = rank == 0 and not metrics_path.exists()
+    new_log = rank == 0 and (not metrics_path.exists() or metrics_path.stat().st_size == 0)
     log_fh = open(metrics_path, "a", newline="") if rank == 0 else None
     writer = csv.writer(log_fh) if log_fh else None
     if new_log and writer:
         writer.writerow(["step", "epoch", "loss", "lr", "seconds"])
+        log_fh.flush()  # the header is on disk now, even if the run is killed before its first row
 
     start = time.time()
     last_loss = float("nan")
