@@ -208,3 +208,34 @@ def test_random_init_says_so_in_one_warning(backend, caplog):
     assert [r.getMessage() for r in warnings] == [
         "clip_vit is randomly initialised (no `weights` file in its params): it trains from scratch"
     ]
+
+
+def test_a_policy_checkpoint_needs_neither_its_clip_file_nor_warns(tmp_path, caplog):
+    """The checkpoint holds every weight, so rebuilding it reads no pretrained file (it may be on another
+    machine) and says nothing about random initialisation."""
+    from soundact.checkpoint import load_policy, save_policy
+    from soundact.policy import SoundActPolicy
+    from soundact.specs import load_spec
+
+    vit = timm.create_model(TIMM_ARCH, pretrained=False, num_classes=0, img_size=IMAGE)
+    _perturb(vit)
+    save_file({k: v.clone() for k, v in vit.state_dict().items()}, str(tmp_path / "clip.safetensors"))
+    spec = load_spec({
+        "name": "tiny_clip", "width": WIDTH, "observation": {"n_obs_steps": 1, "image_size": IMAGE},
+        "action": {"horizon": 8, "n_action_steps": 4},
+        "vision_encoder": {"name": "clip_vit", "params": {"architecture": TIMM_ARCH,
+                                                          "weights": str(tmp_path / "clip.safetensors")}},
+        "fusion": {"name": "concat", "params": {}}, "head": {"name": "mlp", "params": {}},
+    })
+    policy = SoundActPolicy(spec).eval()
+    save_policy(tmp_path / "model.safetensors", policy)
+    (tmp_path / "clip.safetensors").unlink()
+    with caplog.at_level(logging.DEBUG, logger="soundact"):
+        again = load_policy(tmp_path / "model.safetensors")
+    assert "randomly initialised" not in caplog.text and "not read" in caplog.text
+    x = _images()
+    with torch.no_grad():
+        assert torch.equal(again.vision(x), policy.vision(x))
+    # building the spec itself still needs the file
+    with pytest.raises(ValueError, match="clip.safetensors' does not exist"):
+        SoundActPolicy(spec)

@@ -222,8 +222,10 @@ class ClipViTEncoder(VisionEncoder):
         name = params.architecture or DEFAULT_ARCHITECTURE[params.backend]
         quick = params.quick_gelu or "quickgelu" in name.lower()
         weights = params.weights
-        if pretrained_weights_skipped():
-            weights = None  # rebuilt from a policy checkpoint, whose weights replace these
+        if pretrained_weights_skipped():  # rebuilt from a policy checkpoint, whose weights replace these
+            if weights is not None:
+                log.debug("%s: pretrained weights %s not read, the caller's checkpoint replaces them", WHAT, weights)
+            weights = None
         elif weights is None:
             warn_random(WHAT)
         build = _timm_vit if params.backend == "timm" else _open_clip_vit
