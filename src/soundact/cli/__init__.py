@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "ablate",
     "demo",
     "sim",
+    "bench",
 ]
 
 

@@ -1,0 +1,114 @@
+"""What this machine can do at best: GEMM rates per precision and memory bandwidth, measured, not looked up.
+
+A figure is only meaningful against its floor: the time the arithmetic would take at the machine's GEMM rate, or
+the time its weights take to stream from memory, whichever is larger. At batch 1 a diffusion UNet reads all of its
+weights once per denoising step and does little arithmetic with each, so its floor is usually the bandwidth one.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+
+from ..precision import cpu_features, native_bf16
+
+
+def median(xs: list[float]) -> float:
+    s = sorted(xs)
+    n = len(s)
+    return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
+
+
+def timed(fn, repeats: int, warmup: int = 1) -> list[float]:
+    """Seconds per call of ``fn`` (after ``warmup`` untimed calls)."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def gemm_gflops(dtype: torch.dtype, repeats: int = 5, budget_s: float = 2.0) -> float:
+    """Square matmul rate. Starts small so an emulated dtype (bf16 on AVX2: < 1 GFLOP/s) costs seconds, not minutes."""
+    n = 256
+    while True:
+        a = torch.randn(n, n, dtype=dtype)
+        b = torch.randn(n, n, dtype=dtype)
+        t = median(timed(lambda: a @ b, repeats=3, warmup=1))
+        if n >= 2048 or t * 8 * repeats > budget_s:  # the next size would take too long: measure at this one
+            break
+        n *= 2
+    t = median(timed(lambda: a @ b, repeats=repeats, warmup=1))
+    return 2 * n**3 / t / 1e9
+
+
+def memory_gbps(mib: int = 512, repeats: int = 5) -> tuple[float, float]:
+    """(read, copy) bandwidth in GB/s over a buffer far larger than any cache (filled, so pages are real)."""
+    x = torch.randn(mib * 2**20 // 4)
+    y = torch.empty_like(x)
+    read = median(timed(lambda: x.sum(), repeats))
+    copy = median(timed(lambda: y.copy_(x), repeats))
+    nbytes = x.numel() * 4
+    return nbytes / read / 1e9, 2 * nbytes / copy / 1e9
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+@dataclass
+class MachineFloors:
+    cpu: str
+    capability: str
+    native_bf16: bool
+    bf16_reason: str
+    features: str
+    threads: int
+    torch: str
+    fp32_gflops: float
+    bf16_gflops: float
+    read_gbps: float
+    copy_gbps: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def peak_gflops(self, precision: str) -> float:
+        return self.bf16_gflops if precision == "bf16" else self.fp32_gflops
+
+
+def measure_floors() -> MachineFloors:
+    feats = cpu_features()
+    ok, reason = native_bf16("cpu")
+    read, copy = memory_gbps()
+    return MachineFloors(
+        cpu=cpu_model(),
+        capability=torch.backends.cpu.get_cpu_capability(),
+        native_bf16=ok,
+        bf16_reason=reason,
+        features=" ".join(k for k in ("avx2", "avx512", "avx512_bf16", "amx_tile", "amx_bf16") if feats.get(k)),
+        threads=torch.get_num_threads(),
+        torch=torch.__version__,
+        fp32_gflops=gemm_gflops(torch.float32),
+        bf16_gflops=gemm_gflops(torch.bfloat16),
+        read_gbps=read,
+        copy_gbps=copy,
+    )
+
+
+def thread_note() -> str:
+    return os.environ.get("OMP_NUM_THREADS", "unset")

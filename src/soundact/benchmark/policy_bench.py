@@ -1,0 +1,176 @@
+"""Chunk latency per part at batch 1 and training throughput of a spec, each beside its floor.
+
+Random weights and random inputs of the spec's shapes: speed does not depend on what the weights are. Every
+figure is a median over repeats after a warm-up, measured in this process one after the other (never beside
+another torch job: two on two cores slow each other ~20x).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from ..policy import SoundActPolicy
+from ..precision import choose_precision
+from ..specs import PolicySpec
+from .floors import MachineFloors, median, timed
+
+
+@dataclass
+class PartTiming:
+    part: str
+    ms: float
+    gflop: float
+    weight_mb: float  # bytes the part must read from memory (fp32 weights, once per use)
+    floor_ms: float
+
+    @property
+    def ratio(self) -> float:
+        return self.ms / self.floor_ms if self.floor_ms > 0 else float("nan")
+
+
+@dataclass
+class SpecTiming:
+    spec: str
+    precision: str
+    parts: list[PartTiming] = field(default_factory=list)
+    train_batch: int = 0
+    train_step_s: float = float("nan")
+    train_samples_per_s: float = float("nan")
+    train_floor_s: float = float("nan")
+
+
+def _autocast(precision: str):
+    return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+
+
+def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    o, a = spec.observation, spec.action
+    out = {"state": torch.randn(batch, o.n_obs_steps, o.state_dim, generator=g)}
+    if spec.vision_encoder is not None:
+        out["image"] = torch.randint(0, 256, (batch, o.n_obs_steps, 3, o.image_size, o.image_size),
+                                     generator=g, dtype=torch.uint8)
+    if spec.audio_encoder is not None:
+        out["audio"] = 0.1 * torch.randn(batch, o.audio_channels, o.audio_samples, generator=g)
+    if with_action:
+        out["action"] = torch.randn(batch, a.horizon, a.dim, generator=g)
+    return out
+
+
+def _fitted_policy(spec: PolicySpec) -> SoundActPolicy:
+    torch.manual_seed(0)
+    policy = SoundActPolicy(spec)
+    o, a = spec.observation, spec.action
+    policy.normalizer.fit({"state": torch.randn(64, o.state_dim), "action": torch.randn(64, a.dim)})
+    return policy
+
+
+def _flops(fn) -> float:
+    # the fused transformer fast path does not run under the counter's dispatch mode with autocast; its
+    # arithmetic is the same as the plain path's, so count that one
+    fast = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with FlopCounterMode(display=False) as counter:
+            fn()
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fast)
+    return counter.get_total_flops() / 1e9
+
+
+def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> float:
+    if module is None:
+        return 0.0
+    return sum(p.numel() * p.element_size() for n, p in module.named_parameters()
+               if exclude is None or exclude not in n) / 1e6
+
+
+def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5) -> list[PartTiming]:
+    policy = _fitted_policy(spec).eval()
+    obs = random_batch(spec, 1)
+    peak = floors.peak_gflops(precision) * 1e9
+    bw = floors.read_gbps * 1e9
+    steps = getattr(policy.head.params, "num_inference_steps", 1)
+
+    def floor_ms(gflop: float, mb: float) -> float:
+        return 1e3 * max(gflop * 1e9 / peak, mb * 1e6 / bw)
+
+    parts: list[PartTiming] = []
+    with torch.no_grad(), _autocast(precision):
+        tokens = []
+        if policy.vision is not None:
+            images = obs["image"].float() / 255.0
+            run = lambda: policy.vision(images)  # noqa: E731
+            gf, mb = _flops(run), _param_mb(policy.vision)
+            parts.append(PartTiming("vision", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+            tokens.append(run())
+        if policy.audio is not None:
+            run = lambda: policy.audio(obs["audio"])  # noqa: E731
+            gf, mb = _flops(run), _param_mb(policy.audio)
+            parts.append(PartTiming("audio", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+            tokens.append(run())
+        joined = torch.cat(tokens, dim=1)
+        run = lambda: policy.fusion(joined, policy.modality_ids)  # noqa: E731
+        gf, mb = _flops(run), _param_mb(policy.fusion)
+        parts.append(PartTiming("fusion", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+        cond = policy.encode(obs)
+        run = lambda: policy.head.sample(cond)  # noqa: E731
+        gf = _flops(run)
+        # every denoising step reads the UNet's weights once; the FiLM projections are read once per chunk
+        mb = steps * _param_mb(policy.head, exclude=".film.") + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
+        head_ms = 1e3 * median(timed(run, repeats))
+        parts.append(PartTiming(f"head ({steps} steps)", head_ms, gf, mb, floor_ms(gf, mb)))
+        parts.append(PartTiming("head, one step", head_ms / steps, gf / steps, mb / steps, floor_ms(gf, mb) / steps))
+        run = lambda: policy.predict_action_chunk(obs)  # noqa: E731
+        total = 1e3 * median(timed(run, repeats))
+        gf_all = sum(p.gflop for p in parts if p.part != "head, one step")
+        mb_all = sum(p.weight_mb for p in parts if p.part != "head, one step")
+        parts.append(PartTiming("chunk", total, gf_all, mb_all, sum(p.floor_ms for p in parts
+                                                                    if p.part != "head, one step")))
+    return parts
+
+
+def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, batch: int,
+                     repeats: int = 3) -> tuple[float, float]:
+    """(seconds per optimizer step, floor seconds) at ``batch``: forward loss, backward, clip, AdamW, EMA."""
+    from diffusers.training_utils import EMAModel
+
+    policy = _fitted_policy(spec).train()
+    params = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-4)
+    ema = EMAModel(params, decay=0.9999, use_ema_warmup=True, power=0.75)
+    data = random_batch(spec, batch, with_action=True)
+
+    def step() -> None:
+        with _autocast(precision):
+            loss = policy.compute_loss(data)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        ema.step(params)
+
+    with _autocast(precision):
+        fwd_gflop = _flops(lambda: policy.compute_loss(data))
+    floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
+    return median(timed(step, repeats)), floor
+
+
+def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
+               repeats: int = 5, train_repeats: int = 3) -> SpecTiming:
+    out = SpecTiming(spec.name, precision, chunk_parts(spec, floors, precision, repeats))
+    if train_batch:
+        out.train_batch = train_batch
+        out.train_step_s, out.train_floor_s = train_throughput(spec, floors, precision, train_batch, train_repeats)
+        out.train_samples_per_s = train_batch / out.train_step_s
+    return out
+
+
+def precisions_to_run(spec: PolicySpec) -> list[str]:
+    """The precision ``auto`` picks here, and fp32 beside it when that differs (to show what the choice buys)."""
+    chosen = choose_precision(spec.training.precision, "cpu").precision
+    return [chosen] if chosen == "fp32" else [chosen, "fp32"]

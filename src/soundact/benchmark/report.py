@@ -1,0 +1,192 @@
+"""``soundact bench``: one run, one table: the machine's floors, three specs' chunk latency and training
+throughput beside their floors, the simulator's speed, and (with ``--lerobot PYTHON``) LeRobot's DiffusionPolicy at
+the same architecture, run from its own environment in the same invocation so the ratio is side by side.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import torch
+
+from ..specs import PolicySpec, load_spec, resolve_spec
+from .floors import MachineFloors, measure_floors
+from .policy_bench import SpecTiming, bench_spec, precisions_to_run
+
+# LeRobot 0.4.4's DiffusionPolicy as the issue measured it: ResNet-18 (GroupNorm) at 212 px, 2 observation steps,
+# UNet 256/512/1024 kernel 5 groups 8, DDIM with 16 inference steps, 7-d state and action, no audio.
+LEROBOT_EQUIVALENT = {
+    "name": "lerobot_dp_equivalent",
+    "description": "the architecture of LeRobot's DiffusionPolicy as measured side by side",
+    "width": 512,
+    "observation": {"n_obs_steps": 2, "image_size": 212, "state_dim": 7},
+    "action": {"dim": 7, "horizon": 16, "n_action_steps": 8},
+    "vision_encoder": {"name": "resnet18", "params": {}},
+    "fusion": {"name": "concat", "params": {}},
+    "head": {"name": "diffusion_unet", "params": {"down_dims": [256, 512, 1024], "kernel_size": 5, "n_groups": 8,
+                                                 "num_train_timesteps": 100, "num_inference_steps": 16}},
+    "training": {"batch_size": 64},
+}
+
+
+def lerobot_config(spec: PolicySpec, repeats: int, train_batch: int) -> dict:
+    o, a, h = spec.observation, spec.action, spec.head.params
+    return {"image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
+            "horizon": a.horizon, "n_action_steps": a.n_action_steps, "down_dims": h["down_dims"],
+            "kernel_size": h["kernel_size"], "n_groups": h["n_groups"],
+            "num_inference_steps": h["num_inference_steps"], "num_train_timesteps": h["num_train_timesteps"],
+            "train_batch": train_batch, "repeats": repeats, "warmup": 1, "threads": torch.get_num_threads()}
+
+
+def run_lerobot(python: str, config: dict, timeout_s: float = 1800) -> dict:
+    """LeRobot's side, in its own interpreter (it pins an older torch than ours), after ours has finished."""
+    probe = Path(__file__).with_name("lerobot_probe.py")
+    proc = subprocess.run([python, str(probe), "--config", json.dumps(config)], capture_output=True, text=True,
+                          timeout=timeout_s)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the LeRobot probe failed (exit {proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def sim_speed(steps: int = 150) -> list[tuple[str, float]]:
+    from ..sim.bench import measure
+
+    rows = []
+    for label, kwargs in (("full, 64 px (the CPU profile's size)", {"image_size": 64}),
+                          ("full, 224 px (the paper's size)", {})):
+        rows.append((label, measure(kwargs, "in_distribution", steps, resets=1)["steps_per_s"]))
+    return rows
+
+
+def _fmt(x: float, digits: int = 1) -> str:
+    return "n/a" if x != x else f"{x:.{digits}f}"
+
+
+def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[str, float]],
+           lerobot: dict | None, lerobot_note: str, command: str, seconds: float) -> tuple[str, list[dict]]:
+    f = floors
+    lines = [
+        "# Performance",
+        "",
+        f"Written by `{command}` on {date.today().isoformat()} in {seconds:.0f} s. Every figure below was measured in "
+        "that one run, one job at a time; medians over repeats after a warm-up; random weights. Compare figures "
+        "with each other and with their floors, not with other machines.",
+        "",
+        "## This machine",
+        "",
+        "| | |",
+        "| --- | --- |",
+        f"| CPU | {f.cpu} ({f.capability}; flags {f.features or 'none of avx2/avx512/amx'}) |",
+        f"| bf16 | {'native' if f.native_bf16 else 'emulated'}: {f.bf16_reason} |",
+        f"| threads | {f.threads} (torch {f.torch}) |",
+        f"| fp32 GEMM | {f.fp32_gflops:.0f} GFLOP/s |",
+        f"| bf16 GEMM | {f.bf16_gflops:.1f} GFLOP/s |",
+        f"| memory read / copy | {f.read_gbps:.1f} / {f.copy_gbps:.1f} GB/s |",
+        "",
+        "## Action chunk at batch 1, by part",
+        "",
+        "Floor = max(FLOPs / the GEMM rate of the precision used, weight bytes / read bandwidth); the head reads its "
+        "UNet weights once per denoising step (its FiLM projections once per chunk). Ratio = measured / floor.",
+        "",
+        "| spec | precision | part | ms | GFLOP | weights read (MB) | floor ms | x floor |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    csv_rows: list[dict] = []
+    for t in timings:
+        for p in t.parts:
+            lines.append(f"| {t.spec} | {t.precision} | {p.part} | {p.ms:.1f} | {p.gflop:.2f} | {p.weight_mb:.0f} | "
+                         f"{p.floor_ms:.1f} | {_fmt(p.ratio, 2)} |")
+            csv_rows.append({"section": "chunk", "spec": t.spec, "precision": t.precision, "part": p.part,
+                             "value": round(p.ms, 3), "unit": "ms", "floor": round(p.floor_ms, 3)})
+    lines += ["", "## Training throughput", "",
+              "One optimizer step: forward loss, backward, gradient clipping, AdamW, EMA. Floor = 3 x forward FLOPs / "
+              "the GEMM rate.", "",
+              "| spec | precision | batch | s / step | samples / s | floor s / step | x floor |",
+              "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for t in timings:
+        if not t.train_batch:
+            continue
+        lines.append(f"| {t.spec} | {t.precision} | {t.train_batch} | {t.train_step_s:.3f} | "
+                     f"{t.train_samples_per_s:.1f} | {t.train_floor_s:.3f} | {_fmt(t.train_step_s / t.train_floor_s, 2)} |")
+        csv_rows.append({"section": "train", "spec": t.spec, "precision": t.precision, "part": f"batch {t.train_batch}",
+                         "value": round(t.train_samples_per_s, 3), "unit": "samples/s",
+                         "floor": round(t.train_batch / t.train_floor_s, 3)})
+    lines += ["", "## Side by side with LeRobot", ""]
+    equiv = [t for t in timings if t.spec == LEROBOT_EQUIVALENT["name"]]
+    if lerobot is None:
+        lines.append(f"Not run: {lerobot_note}")
+    else:
+        lines += [f"LeRobot {lerobot.get('lerobot_version')} (torch {lerobot.get('torch_version')}), its "
+                  "DiffusionPolicy built at the architecture of `lerobot_dp_equivalent`, run from its own environment "
+                  "right after ours in this invocation. Speed-up = LeRobot's time / ours.", "",
+                  "| figure | precision (ours) | ours | LeRobot (fp32) | speed-up |", "| --- | --- | ---: | ---: | ---: |"]
+        for t in equiv:
+            chunk = next(p.ms for p in t.parts if p.part == "chunk")
+            lr_chunk = float(lerobot["chunk_ms_median"])
+            lines.append(f"| chunk at batch 1 (ms) | {t.precision} | {chunk:.0f} | {lr_chunk:.0f} | {lr_chunk / chunk:.2f}x |")
+            csv_rows.append({"section": "lerobot", "spec": t.spec, "precision": t.precision, "part": "chunk speed-up",
+                             "value": round(lr_chunk / chunk, 3), "unit": "x", "floor": ""})
+            if t.train_batch:
+                lr_sps = float(lerobot["train_samples_per_s"])
+                lines.append(f"| training samples/s at batch {t.train_batch} | {t.precision} | "
+                             f"{t.train_samples_per_s:.1f} | {lr_sps:.1f} | {t.train_samples_per_s / lr_sps:.2f}x |")
+                csv_rows.append({"section": "lerobot", "spec": t.spec, "precision": t.precision,
+                                 "part": "train speed-up", "value": round(t.train_samples_per_s / lr_sps, 3),
+                                 "unit": "x", "floor": ""})
+    lines += ["", "## Simulator", "", "| configuration | steps/s | x real time (20 steps/s) |", "| --- | ---: | ---: |"]
+    for label, sps in sims:
+        lines.append(f"| {label} | {sps:.0f} | {sps / 20:.1f} |")
+        csv_rows.append({"section": "sim", "spec": "", "precision": "", "part": label, "value": round(sps, 1),
+                         "unit": "steps/s", "floor": ""})
+    return "\n".join(lines) + "\n", csv_rows
+
+
+def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | None = None, *,
+              lerobot_python: str | None = None, repeats: int = 5, paper_train_batch: int = 8,
+              quick: bool = False, log=print) -> str:
+    """Everything in one process; the LeRobot probe (if asked) runs last, alone."""
+    t0 = time.time()
+    log("measuring the machine's floors ...")
+    floors = measure_floors()
+    specs: list[tuple[PolicySpec, int | None]] = [
+        (load_spec("ours", "cpu"), None),
+        (resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent"), None),
+        (load_spec("ours"), paper_train_batch),
+    ]
+    if quick:
+        specs = specs[:1]
+    timings: list[SpecTiming] = []
+    for spec, train_batch in specs:
+        batch = spec.training.batch_size if train_batch is None else train_batch
+        for precision in precisions_to_run(spec):
+            log(f"{spec.name} ({precision}): chunk parts, then training at batch {batch} ...")
+            timings.append(bench_spec(spec, floors, precision=precision, train_batch=batch,
+                                      repeats=repeats if not quick else 3, train_repeats=3 if not quick else 2))
+    log("simulator ...")
+    sims = sim_speed(60 if quick else 150)
+    lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
+    if lerobot_python:
+        equiv = resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent")
+        log("LeRobot's DiffusionPolicy, from its own environment ...")
+        try:
+            lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size))
+        except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
+            note = f"the probe did not give a result: {exc}"
+    command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
+    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0)
+    out_md = Path(out_md)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    out_md.write_text(md)
+    out_csv = Path(out_csv) if out_csv else out_md.with_suffix(".csv")
+    with open(out_csv, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["section", "spec", "precision", "part", "value", "unit", "floor"])
+        w.writeheader()
+        w.writerows(rows)
+    (out_md.with_suffix(".json")).write_text(json.dumps({"floors": floors.as_dict(), "lerobot": lerobot}, indent=2))
+    return md

@@ -1,0 +1,27 @@
+"""``soundact bench``: floors, chunk latency by part, training throughput, simulator speed; optional LeRobot."""
+
+from __future__ import annotations
+
+
+def run(args) -> int:
+    from ..benchmark.report import run_bench
+
+    md = run_bench(args.out, args.csv, lerobot_python=args.lerobot, repeats=args.repeats,
+                   paper_train_batch=args.paper_train_batch, quick=args.quick,
+                   log=(lambda *_: None) if args.no_progress else print)
+    print(md)
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="measure this machine's floors and the policy's speed against them")
+    p.add_argument("--out", default="docs/performance.md", help="markdown report (a CSV and JSON go beside it)")
+    p.add_argument("--csv", help="CSV path (default: beside --out)")
+    p.add_argument("--lerobot", metavar="PYTHON",
+                   help="an interpreter with lerobot 0.4.4: runs its DiffusionPolicy at the same architecture")
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (the median is reported)")
+    p.add_argument("--paper-train-batch", type=int, default=8,
+                   help="batch for the paper-size training figure (its spec's 64 takes minutes per step on a CPU)")
+    p.add_argument("--quick", action="store_true", help="only ours@cpu, fewer repeats (a smoke run)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
