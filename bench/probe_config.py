@@ -4,7 +4,7 @@ The exploratory runs behind docs/results.md ("what the diffusion head needs on a
 
     python bench/probe_config.py NAME '{"head": {"name": "mlp", "params": {}}}' 800 --data runs/demo/demos.zarr
 
-The overlay is a profile (JSON) applied after the CPU profile; results print as one line.
+The overlay is a profile (JSON; the syntax of docs/specs.md) applied after the CPU profile; results print as one line.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
-from soundact.specs import apply_profile, read_yaml, resolve_spec
+from soundact.specs import load_spec
 from soundact.train.trainer import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,8 +34,7 @@ def probe_parser(doc: str) -> argparse.ArgumentParser:
 
 def train_probe(a: argparse.Namespace):
     """Train ours + the CPU profile + the overlay for ``a.steps`` (a finished run resumes at no cost)."""
-    raw = apply_profile(read_yaml(ROOT / "specs/ours.yaml"), read_yaml(ROOT / "specs/profiles/cpu.yaml"))
-    spec = resolve_spec(apply_profile(raw, json.loads(a.overlay)), a.name)
+    spec = load_spec(ROOT / "specs/ours.yaml", ROOT / "specs/profiles/cpu.yaml", json.loads(a.overlay))
     run = Path(a.out) / a.name
     return train(spec, a.data, run, max_steps=a.steps, progress=False), load_policy(run)
 

@@ -22,27 +22,16 @@ def write_distribution(root: Path, name: str, version: str, entry_points: dict[s
     return info
 
 
-# a profile on top of the CPU one that makes a model small enough to train for a few steps in a test
-TINY = {
-    "name": "@tiny",
-    "width": 32,
-    "observation": {"image_size": 32, "audio_seconds": 0.5},
-    "vision_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}}},
-    "audio_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}, "mlp_hidden": 32}},
-    "fusion": {"params": {"depth": 1, "heads": 2}},
-    "head": {"params": {"down_dims": [16, 32], "n_groups": 4}},
-    "training": {"batch_size": 4, "epochs": 1, "warmup_steps": 2, "checkpoint_every": 2, "precision": "fp32"},
-}
+# the shipped test-size profile (src/soundact/spec_files/profiles/tiny.yaml), on top of the CPU one; a name is an
+# overlay wherever one is taken (load_spec, run_matrix)
+TINY = "tiny"
 
 
 def tiny_spec(name: str = "ours", **training):
-    """A Table I spec with the CPU profile and the tiny overlay (plus training overrides)."""
-    from soundact.specs import apply_profile, read_yaml, resolve_spec
+    """A Table I spec with the CPU and tiny profiles (plus training overrides, e.g. ``lr=5e-4``)."""
+    from soundact.specs import load_spec
 
-    data = apply_profile(apply_profile(read_yaml(SPECS / f"{name}.yaml"), read_yaml(CPU_PROFILE)), TINY)
-    if training:
-        data = apply_profile(data, {"training": training})
-    return resolve_spec(data, f"{name} (tiny)")
+    return load_spec(SPECS / f"{name}.yaml", "cpu", TINY, *([{"training": training}] if training else []))
 
 
 def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, audio_rate: int = 16000, seed: int = 0):

@@ -5,13 +5,15 @@ from __future__ import annotations
 import sys
 
 from ..specs import SpecError, dump_spec, load_spec
+from .train import add_overlay_arguments, overlays_from_args
 
 
 def validate(args) -> int:
     failures = 0
+    overlays = overlays_from_args(args)
     for path in args.files:
         try:
-            spec = load_spec(path, profile=args.profile)
+            spec = load_spec(path, *overlays)
         except SpecError as exc:
             failures += 1
             print(exc, file=sys.stderr)
@@ -34,7 +36,7 @@ def validate(args) -> int:
 
 
 def show(args) -> int:
-    print(dump_spec(load_spec(args.file, profile=args.profile)), end="")
+    print(dump_spec(load_spec(args.file, *overlays_from_args(args))), end="")
     return 0
 
 
@@ -43,10 +45,10 @@ def add_parser(sub) -> None:
     s = p.add_subparsers(dest="spec_command", required=True)
     v = s.add_parser("validate", help="check spec files (every component and parameter)")
     v.add_argument("files", nargs="+")
-    v.add_argument("--profile", help="a profile overlaid on each spec: a YAML path or a built-in name (cpu)")
+    add_overlay_arguments(v)
     v.add_argument("--build", action="store_true", help="also build each model (slower)")
     v.set_defaults(func=validate)
     sh = s.add_parser("show", help="print the fully resolved spec, every default filled in")
     sh.add_argument("file")
-    sh.add_argument("--profile")
+    add_overlay_arguments(sh)
     sh.set_defaults(func=show)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..checkpoint import load_policy
-from ..specs import BUILTIN_SPECS, apply_profile, read_yaml, resolve_spec
+from ..specs import BUILTIN_SPECS, load_spec
 from ..train.trainer import train
 from .evaluate import evaluate
 
@@ -25,19 +25,12 @@ class DemoPlan:
     max_steps: int | None
     epochs: int
     eval_episodes: int | None
-    overlay: dict
+    overlays: tuple[str, ...]  # after the CPU profile
 
 
-FULL = DemoPlan(episodes=80, image_size=64, max_steps=None, epochs=9, eval_episodes=None, overlay={})
-# same path, toy sizes: a minute or two on two cores
-QUICK = DemoPlan(
-    episodes=4, image_size=32, max_steps=6, epochs=1, eval_episodes=2,
-    overlay={"name": "@quick", "width": 32, "observation": {"image_size": 32},
-             "vision_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}}},
-             "audio_encoder": {"params": {"backbone": {"channels": [8, 8, 16, 16]}, "mlp_hidden": 32}},
-             "fusion": {"params": {"heads": 2}}, "head": {"params": {"down_dims": [16, 32], "n_groups": 4}},
-             "training": {"batch_size": 8, "checkpoint_every": 3}},
-)
+FULL = DemoPlan(episodes=80, image_size=64, max_steps=None, epochs=9, eval_episodes=None, overlays=())
+# same path, toy sizes (the shipped tiny profile, the test suite's model): a minute or two on two cores
+QUICK = DemoPlan(episodes=4, image_size=32, max_steps=6, epochs=1, eval_episodes=2, overlays=("tiny",))
 
 
 def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: str | Path = BUILTIN_SPECS,
@@ -58,13 +51,8 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
     collect(data, plan.episodes, image_size=plan.image_size, seed=0, progress=progress)
     timings["collect_s"] = time.time() - t0
 
-    raw = apply_profile(read_yaml(spec_file), read_yaml(profile_file))
-    raw = apply_profile(raw, {"training": {"epochs": plan.epochs}})
-    if head is not None:
-        raw = apply_profile(raw, {"name": f"+{head}", "head": {"name": head, "params": {}}})
-    if plan.overlay:
-        raw = apply_profile(raw, plan.overlay)
-    spec = resolve_spec(raw, f"{spec_file} + {profile_file}")
+    swap = [{"name_suffix": f"+{head}", "head": {"name": head, "params": {}}}] if head is not None else []
+    spec = load_spec(spec_file, profile_file, *plan.overlays, *swap, f"training.epochs={plan.epochs}")
     t1 = time.time()
     train(spec, data, out / "policy", device=device, max_steps=plan.max_steps, progress=progress)
     timings["train_s"] = time.time() - t1

@@ -29,7 +29,7 @@ from ..data.windows import ObservationWindows
 from ..errors import TrainingError
 from ..policy import SoundActPolicy
 from ..precision import choose_precision
-from ..specs import PolicySpec, dump_spec
+from ..specs import PolicySpec, dump_spec, same_spec
 
 log = logging.getLogger(__name__)
 METRICS_FILE = "metrics.csv"
@@ -101,7 +101,7 @@ def train(
     t = spec.training
     _seed_everything(t.seed + rank)
     # before the data is read: a run folder that cannot be used is refused first, and nothing is touched
-    state = check_run_dir(run_dir, dump_spec(spec), overwrite=overwrite)
+    state = check_run_dir(run_dir, dump_spec(spec), overwrite=overwrite, same=lambda saved: same_spec(saved, spec))
 
     store = EpisodeStore.open(data)
     dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
