@@ -138,7 +138,11 @@ def _check_activation(label: str, quick: bool, name: str, file: Path) -> None:
             f"{WHAT}: weights file {str(file)!r} is OpenAI's CLIP checkpoint, trained with QuickGELU, but the encoder "
             f"is built with GELU ({name!r}); set vision_encoder.params.quick_gelu: true so they match"
         )
-    log.info("%s: %s activations (%s weights)", WHAT, "QuickGELU" if quick else "GELU", label)
+    if quick:
+        log.info("%s: QuickGELU activations (%s-layout weights)", WHAT, label)
+    else:  # re-saved OpenAI weights carry no mark, so say what would be wrong
+        log.info("%s: GELU activations (%s-layout weights; if these are OpenAI's CLIP weights, set quick_gelu: true)",
+                 WHAT, label)
 
 
 def _timm_vit(name: str, image_size: int, quick: bool, weights: str | None) -> nn.Module:
