@@ -38,9 +38,11 @@ def test_validates_at_paper_scale():
     assert "magnitude_floor" in params  # resolved: every default filled in
 
 
-def test_cpu_profile_reaches_the_plugin_params(cpu):
-    spec = load_spec(SPEC, profile=cpu)
-    params = spec.audio_encoder.params
+def test_cpu_profile_leaves_the_plugin_params_and_an_overlay_naming_it_reaches_them(cpu):
+    # the library's CPU profile adjusts only the components it names: binaural_cues keeps its own size
+    assert load_spec(SPEC, profile=cpu).audio_encoder.params["backbone"]["channels"] == [64, 128, 256, 512]
+    small = {"components": {"binaural_cues": {"backbone": {"channels": [16, 32, 64, 128]}, "mlp_hidden": 128}}}
+    params = load_spec(SPEC, cpu, small).audio_encoder.params
     assert params["backbone"]["channels"] == [16, 32, 64, 128] and params["mlp_hidden"] == 128
     assert params["ild_clip_db"] == 20.0  # the plugin's own params survive the overlay
 
