@@ -124,7 +124,7 @@ def run_matrix(
     for spec_name, settings in needed.items():
         base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
         for seed in seeds:
-            spec = base.model_copy(update={"training": base.training.model_copy(update={"seed": seed})})
+            spec = load_spec(base, f"training.seed={seed}")  # validated, and recorded in composed_from
             run_dir = out / "runs" / f"{spec_name}-seed{seed}"
             done = run_dir / "done.json"
             if not done.exists():
