@@ -77,9 +77,12 @@ def _visual_tower(sd: dict[str, torch.Tensor], file: Path) -> tuple[str, dict[st
     if "visual.class_embedding" in sd:  # a whole CLIP model, OpenAI's or open_clip's
         label = "OpenAI" if any(k in sd for k in OPENAI_MARKERS) else "open_clip"
         tower = {k[len("visual."):]: v for k, v in sd.items() if k.startswith("visual.")}
-        text = [k for k in sd if not k.startswith("visual.")]
+        text = [k for k in sd if not k.startswith("visual.") and k not in OPENAI_MARKERS]
         if text:
             dropped.append(f"the text tower and logit scale ({len(text)} keys: {keys_shown(text)})")
+        markers = [k for k in OPENAI_MARKERS if k in sd]
+        if markers:
+            dropped.append(f"OpenAI's size entries ({', '.join(markers)})")
         naming = "clip"
     elif "class_embedding" in sd and "conv1.weight" in sd:  # open_clip's visual tower saved alone
         label, tower, naming = "open_clip (image tower)", dict(sd), "clip"
