@@ -35,7 +35,9 @@ def test_eval_of_a_file_that_is_not_a_checkpoint(tmp_path, capsys):
 
 def test_an_invalid_spec_to_train_is_reported_with_its_path(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
-    bad.write_text((SPECS / "ours.yaml").read_text().replace("depth: 2", "dpeth: 2"))
+    text = (SPECS / "ours.yaml").read_text()
+    assert "depth: 1" in text  # the typo below must land in the file, or this test proves nothing
+    bad.write_text(text.replace("depth: 1", "dpeth: 1"))
     assert main(["train", str(bad), "--data", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "bad.yaml" in err and "fusion.params.dpeth" in err
