@@ -79,6 +79,18 @@ class TrainingSpec(StrictModel):
     )
     seed: int = 0
     checkpoint_every: int = Field(500, ge=1, description="optimizer steps between checkpoints")
+    val_episodes: Literal["auto"] | int = Field(
+        "auto", description="episodes held out for a validation loss (spread over the dataset); 0: none; "
+                            "auto: 3 when the dataset has at least 10 episodes, else none"
+    )
+    val_every: int = Field(100, ge=1, description="optimizer steps between validation losses")
+
+    @field_validator("val_episodes", mode="before")
+    @classmethod
+    def _val_episodes_count(cls, v: Any) -> Any:
+        if v != "auto" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise ValueError(f"must be 'auto' or an int >= 0, got {v!r}")
+        return v
 
 
 class PolicySpec(StrictModel):

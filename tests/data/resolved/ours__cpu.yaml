@@ -121,3 +121,5 @@ training:
   precision: auto
   seed: 0
   checkpoint_every: 500
+  val_episodes: auto
+  val_every: 100

@@ -120,3 +120,5 @@ training:
   precision: fp32
   seed: 0
   checkpoint_every: 2
+  val_episodes: auto
+  val_every: 100
