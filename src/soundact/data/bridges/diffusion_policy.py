@@ -1,0 +1,147 @@
+"""Export to Diffusion Policy's zarr replay buffer (``diffusion_policy.common.replay_buffer.ReplayBuffer``).
+
+Diffusion Policy reads zarr *v2* (its environment pins zarr 2.x), so this writes ``zarr_format=2`` through zarr 3's
+library, compressed with Blosc-LZ4 as Diffusion Policy's own buffers are::
+
+    out.zarr/
+      data/img        uint8   [N, H, W, 3]   (the key is configurable: ManiWAV / UMI use camera0_rgb)
+      data/state      float32 [N, D]
+      data/action     float32 [N, A]
+      data/timestamp  float64 [N]
+      data/mic_0 ...  float32 [N, K]         one array per audio channel, K samples per step (see below)
+      meta/episode_ends int64 [E]            cumulative step count at each episode's end (no compressor)
+
+``ReplayBuffer`` requires every ``data/`` array to have one row per step, so the continuous audio stream cannot go
+there as it is. ManiWAV's layout is used instead (``umi_maniwav_dataset.py`` and ``common/sampler.py``): one array per
+microphone, ``mic_<c>``, whose row t holds the audio of step t, and a window of h steps is the h rows ending at t
+flattened. Row t here is the K = audio_rate / control_rate samples that end at ``audio_index[t]`` (what step t has
+heard), zeros before the episode's first sample; with the stored rates in a whole ratio and the usual regular
+``audio_index`` the rows tile the stream exactly. The store's meta, the audio layout and the episodes' info go in the
+root group's attributes under ``soundact``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..store import EpisodeStore
+from . import BridgeError
+
+log = logging.getLogger(__name__)
+
+_IMAGE_CHUNK_BYTES = 1 << 20
+_LOWDIM_CHUNK = 4096
+
+
+def _compressor():
+    import numcodecs
+
+    return numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.NOSHUFFLE)
+
+
+def audio_blocks(audio: np.ndarray, audio_index: np.ndarray, k: int) -> np.ndarray:
+    """[C, T, k]: for each step t and channel c the k samples ``audio[c, audio_index[t] - k : audio_index[t]]``,
+    zeros where that reaches before the episode's first sample."""
+    c, _ = audio.shape
+    padded = np.concatenate([np.zeros((c, k), audio.dtype), audio], axis=1)
+    idx = np.asarray(audio_index, dtype=np.int64)[:, None] + np.arange(k)[None, :]  # in padded coordinates
+    return padded[:, idx]
+
+
+def export_diffusion_policy(
+    store: EpisodeStore | str | Path,
+    out: str | Path,
+    *,
+    image_key: str = "img",
+    state_key: str = "state",
+    action_key: str = "action",
+    audio_prefix: str = "mic_",
+    samples_per_step: int | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write the store as a Diffusion Policy replay buffer (zarr v2 folder) at ``out``; returns ``out``.
+
+    ``samples_per_step`` (K) defaults to audio_rate / control_rate rounded; ``audio_prefix`` names the per-channel
+    audio arrays (``mic_0``, ``mic_1``, ...). Written to a temporary folder beside ``out`` and renamed at the end.
+    """
+    import zarr
+
+    if not isinstance(store, EpisodeStore):
+        store = EpisodeStore.open(store)
+    out = Path(out)
+    if not store.num_episodes:
+        raise BridgeError(f"{store.path}: the store has no episodes to export")
+    channels = store.audio_channels
+    keys = [image_key, state_key, action_key, "timestamp"] + [f"{audio_prefix}{c}" for c in range(channels)]
+    if len(set(keys)) != len(keys) or not all(keys) or any("/" in k for k in keys):
+        raise BridgeError(f"array names must be distinct, non-empty and without '/': got {keys}")
+    ratio = store.audio_rate / store.control_rate
+    if samples_per_step is None:
+        samples_per_step = int(round(ratio))
+        if abs(ratio - samples_per_step) > 1e-9:
+            log.warning("audio rate %d Hz / control rate %s Hz is not whole: mic rows of %d samples overlap or skip a "
+                        "sample now and then", store.audio_rate, store.control_rate, samples_per_step)
+    if isinstance(samples_per_step, bool) or not isinstance(samples_per_step, int) or samples_per_step < 1:
+        raise BridgeError(f"samples_per_step must be a positive int, got {samples_per_step!r}")
+    if out.exists() and not overwrite:
+        raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
+    if out.exists() and not ((out / ".zgroup").is_file() and (out / "meta" / "episode_ends").exists()):
+        raise BridgeError(f"{out}: exists and is not a replay buffer (no .zgroup and meta/episode_ends); refusing to replace it")
+    store.verify(decode=False)  # a missing chunk would read as black frames or silence
+
+    h, w = store.image_shape
+    k = samples_per_step
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
+        data, meta = root.create_group("data"), root.create_group("meta")
+        frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
+        specs = {
+            image_key: ((0, h, w, 3), (frames, h, w, 3), "uint8"),
+            state_key: ((0, store.state_dim), (_LOWDIM_CHUNK, store.state_dim), "float32"),
+            action_key: ((0, store.action_dim), (_LOWDIM_CHUNK, store.action_dim), "float32"),
+            "timestamp": ((0,), (_LOWDIM_CHUNK,), "float64"),
+        }
+        mic_chunk = max(1, _IMAGE_CHUNK_BYTES // (4 * k))
+        for c in range(channels):
+            specs[f"{audio_prefix}{c}"] = ((0, k), (mic_chunk, k), "float32")
+        arrays = {name: data.create_array(name, shape=shape, chunks=chunks, dtype=dtype, compressors=_compressor())
+                  for name, (shape, chunks, dtype) in specs.items()}
+        ends = []
+        n = 0
+        for e in range(store.num_episodes):
+            ep = store.episode(e)
+            t = len(ep)
+            blocks = audio_blocks(ep.audio, ep.audio_index, k)
+            values = {image_key: ep.image, state_key: ep.state, action_key: ep.action, "timestamp": ep.timestamp}
+            values.update({f"{audio_prefix}{c}": blocks[c] for c in range(channels)})
+            for name, arr in arrays.items():
+                arr.resize((n + t,) + tuple(arr.shape[1:]))
+                arr[n : n + t] = values[name]
+            n += t
+            ends.append(n)
+        meta.create_array("episode_ends", data=np.asarray(ends, dtype=np.int64), chunks=(max(len(ends), 1),),
+                          compressors=None)
+        root.attrs["soundact"] = {
+            "meta": store.meta,
+            "episode_info": [store.episode_info(i) for i in range(store.num_episodes)],
+            "keys": {"image": image_key, "state": state_key, "action": action_key},
+            "audio": {
+                "layout": "maniwav: one [N, K] array per channel; row t = the K samples ending at audio_index[t]",
+                "keys": [f"{audio_prefix}{c}" for c in range(channels)],
+                "sample_rate": store.audio_rate, "samples_per_step": k,
+            },
+        }
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
