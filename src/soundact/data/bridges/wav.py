@@ -6,6 +6,7 @@ in [-1, 1) comes back within 0.5 / 32768 (values beyond full scale are clipped).
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import numpy as np
 from . import BridgeError
 
 SAMPLE_FORMATS = ("float32", "int16")
+log = logging.getLogger(__name__)
 
 
 def write_wav(path: Path, audio: np.ndarray, rate: int, sample_format: str = "float32") -> None:
@@ -23,7 +25,12 @@ def write_wav(path: Path, audio: np.ndarray, rate: int, sample_format: str = "fl
         raise BridgeError(f"audio sample format must be one of {', '.join(SAMPLE_FORMATS)}, got {sample_format!r}")
     frames = np.ascontiguousarray(np.asarray(audio, dtype=np.float32).T)
     if sample_format == "int16":
-        frames = np.clip(np.round(frames * 32768.0), -32768, 32767).astype(np.int16)
+        scaled = np.round(frames * 32768.0)
+        clipped = int(np.count_nonzero((scaled < -32768) | (scaled > 32767)))
+        if clipped:
+            log.warning("%s: %d of %d samples are beyond full scale and are clipped in int16 (float32 keeps them)",
+                        path, clipped, scaled.size)
+        frames = np.clip(scaled, -32768, 32767).astype(np.int16)
     path.parent.mkdir(parents=True, exist_ok=True)
     wavfile.write(str(path), int(rate), frames)
 
