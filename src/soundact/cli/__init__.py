@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "sim",
     "bench",
     "data",
+    "robot",
 ]
 
 
