@@ -9,6 +9,7 @@ import yaml
 
 from helpers import synthetic_store, tiny_spec
 from soundact import precision as prec
+from soundact.specs import load_spec
 from soundact.train.trainer import train
 
 AMX = {"avx2": True, "avx512": True, "amx_tile": True, "amx_bf16": True}
@@ -77,7 +78,10 @@ def test_training_records_the_resolved_choice(monkeypatch, tmp_path, features, e
     monkeypatch.setattr(prec, "cpu_features", lambda: features)
     data = tmp_path / "episodes.zarr"
     synthetic_store(data, episodes=2, steps=8)
-    spec = tiny_spec("ours", precision="auto")
+    # 1 s of audio, not the tiny profile's 0.5 s: there the audio ResNet's last stage has an output width of 1, and
+    # torch 2.14.1's oneDNN bf16 convolution intermittently returns NaN for that shape (seen on an AMX Xeon; the
+    # same convolution with width >= 2, or in fp32, never did in thousands of tries)
+    spec = load_spec(tiny_spec("ours", precision="auto"), "observation.audio_seconds=1.0")
     train(spec, data, tmp_path / "run", max_steps=1, progress=False)
     saved = yaml.safe_load((tmp_path / "run" / "spec.yaml").read_text())
     assert saved["training"]["precision"] == expected
