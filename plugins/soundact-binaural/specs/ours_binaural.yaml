@@ -14,8 +14,8 @@ vision_encoder:
   name: clip_vit
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 fusion:
-  name: attention
-  params: {depth: 2, heads: 8}
+  name: paper_attention
+  params: {depth: 1, heads: 8}
 head:
   name: diffusion_unet
   params: {down_dims: [256, 512, 1024], kernel_size: 5, n_groups: 8, scheduler: ddim}
