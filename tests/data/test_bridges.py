@@ -316,6 +316,9 @@ def test_exports_refuse_to_replace_what_they_did_not_write(store, tmp_path):
         export_lerobot(store, tmp_path / "mine", video=False, overwrite=True)
     with pytest.raises(BridgeError, match="not a replay buffer"):
         export_diffusion_policy(store, tmp_path / "mine", overwrite=True)
+    export_lerobot(store, tmp_path / "lr", video=False)
+    with pytest.raises(BridgeError, match="not a soundact store"):
+        import_lerobot(tmp_path / "lr", tmp_path / "mine", overwrite=True)
     assert (tmp_path / "mine" / "thesis.tex").is_file()
 
 

@@ -388,6 +388,8 @@ def import_lerobot(
     existed = out.exists()
     if existed and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
+    if existed and not (out / "zarr.json").is_file():
+        raise BridgeError(f"{out}: exists and is not a soundact store (no zarr.json); refusing to replace it")
     store = None
     try:
         for i in range(len(ds.episodes)):

@@ -57,7 +57,8 @@ class VideoWriter:
         stream.codec_context.time_base = 1 / self.rate
         self._stream = stream
         self.frames = 0
-        self.codec_name = stream.codec_context.codec.canonical_name if hasattr(stream.codec_context.codec, "canonical_name") else codec
+        # what info.json records: the codec ("h264"), not the encoder ("libx264"), as LeRobot's probe does
+        self.codec_name = getattr(stream.codec_context.codec, "canonical_name", codec)
         self.pix_fmt = pix_fmt
 
     def write(self, images: np.ndarray) -> None:
