@@ -211,7 +211,9 @@ def measure(lr: dict, cfg: dict) -> dict:
         vision_s = _timed(lambda: policy.diffusion._prepare_global_conditioning(ready), reps, warm)
         cond = policy.diffusion._prepare_global_conditioning(ready)
         unet_s = _timed(lambda: policy.diffusion.conditional_sample(1, global_cond=cond), reps, warm)
-        n_out = chunk().shape
+        n_out = tuple(chunk().shape)
+    if n_out != (1, cfg["n_action_steps"], cfg["action_dim"]):
+        raise RuntimeError(f"a chunk has shape {list(n_out)}, expected [1, {cfg['n_action_steps']}, {cfg['action_dim']}]")
 
     # (b) one training step at train_batch
     policy.train()
