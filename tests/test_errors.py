@@ -38,7 +38,12 @@ def test_every_public_error_class_of_the_library_is_a_soundact_error():
                  "encoders.weights.WeightsError", "data.store.DatasetError", "normalizer.NormalizerError",
                  "cli.CliError", "data.sync.SyncError", "errors.TrainingError"):
         assert f"soundact.{kind}" in public, kind
-    outside = sorted(k for k, v in public.items() if not issubclass(v, SoundactError))
+    # not user-facing errors, each for a reason: a script run in LeRobot's interpreter (it cannot import
+    # soundact), a stand-in for sounddevice's own PortAudioError in the fake backend, and the control loop's
+    # internal "episode over" signal, which never leaves the loop
+    not_errors = {"soundact.benchmark.lerobot_probe.ProbeError", "soundact.robot.audio.FakePortAudioError",
+                  "soundact.robot.loop.StopLoop"}
+    outside = sorted(k for k, v in public.items() if not issubclass(v, SoundactError) and k not in not_errors)
     assert not outside, f"error classes outside the SoundactError root: {outside}"
 
 
