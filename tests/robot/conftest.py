@@ -23,6 +23,12 @@ def make_policy(down: bool = False):
     return policy
 
 
+@pytest.fixture
+def tiny_policy():
+    """``tiny_policy(down=False)``: see :func:`make_policy`."""
+    return make_policy
+
+
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     from soundact.checkpoint import save_policy

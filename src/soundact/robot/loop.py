@@ -124,6 +124,8 @@ class ControlLoop:
                 self.stats.overruns += 1
                 t_next = now  # do not try to catch up: a burst of steps would be a burst of motion
             clock.sleep_until(t_next)
+        if self.streams.tap is not None:  # a recording keeps what arrived after the last step's move too
+            self.streams.flush(clock.now())
         self.stats.steps += steps
         return steps
 
@@ -309,6 +311,9 @@ def record_demonstrations(rig, out, *, episodes: int = 1, scripted: bool = False
 
     cfg = sync_config(rig)
     rate_ctrl = float(cfg.control_rate)
+    # the loop reads the pose once per tick: a gap of one tick (plus jitter) is no dropout
+    gaps = {"video": 0.1, "pose": 0.05, "gripper": 0.2, **cfg.max_gap}
+    cfg.max_gap = {**gaps, **{k: max(gaps[k], 1.5 / rate_ctrl) for k in ("pose", "gripper")}}
     if scripted and rig.kind != "sim":
         raise RigError(f"{rig_source(rig)}: --scripted drives the simulator's expert; a real rig records "
                        "teleoperated demonstrations")

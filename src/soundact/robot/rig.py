@@ -163,8 +163,8 @@ def _check_sync(rig, where: str) -> None:
 def _format(exc: ValidationError, where: str) -> str:
     lines = []
     for e in exc.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not (isinstance(p, str) and p in ("real", "sim", "interface",
-                                                                                       "two_devices")))
+        # the audio union's tags are not fields: leave them out of the path
+        loc = ".".join(str(p) for p in e["loc"] if p not in ("interface", "two_devices"))
         msg = e["msg"]
         if e["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
             msg = "unknown field"

@@ -89,6 +89,10 @@ class LiveStreams:
                 f"{now - self.last_audio_arrival:.3f} s (timeout {self.audio_timeout_s} s)"
             )
 
+    def flush(self, now: float) -> None:
+        """Take in (and hand to the tap) whatever has arrived, without making an observation."""
+        self._drain(now)
+
     # -- selection -------------------------------------------------------------------------------------------
     def _frame(self, t_ref: float) -> np.ndarray:
         best = None

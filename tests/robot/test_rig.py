@@ -1,0 +1,90 @@
+"""Rig files: unknown fields, bad values, and devices that do not match the rig, each a RigError naming the field."""
+
+from __future__ import annotations
+
+import pytest
+
+from soundact import SoundactError
+from soundact.robot.audio import FakeAudioBackend, FakeAudioDevice, open_audio
+from soundact.robot.clock import SimClock
+from soundact.robot.errors import RigError
+from soundact.robot.rig import load_rig, parse_rig
+
+REAL = {
+    "kind": "real", "name": "bench",
+    "audio": {"kind": "two_devices", "left": {"device": "USB Mic L"}, "right": {"device": "USB Mic R"}},
+    "camera": {"kind": "opencv", "device": 0},
+    "arm": {"kind": "franka", "host": "172.16.0.2"},
+    "sync": {"latency": {"video": 0.17, "audio": 0.23}},
+    "workspace": {"low": [0.3, -0.3, 0.02], "high": [0.7, 0.3, 0.4]},
+}
+
+
+def backend(rates=(48000,), channels=1):
+    devs = [FakeAudioDevice("Built-in Output", 0), FakeAudioDevice("USB Mic L", channels, samplerates=rates),
+            FakeAudioDevice("USB Mic R", channels, samplerates=rates)]
+    return FakeAudioBackend(devs, SimClock())
+
+
+def test_a_real_rig_loads_and_keeps_the_synchroniser_config(write_rig):
+    rig = load_rig(write_rig(REAL))
+    from soundact.data.sync import SyncConfig
+    from soundact.robot.rig import latencies, sync_config
+
+    cfg = sync_config(rig)
+    assert type(cfg) is SyncConfig and cfg.latency["audio"] == 0.23
+    assert latencies(rig) == {"video": 0.17, "audio": 0.23, "pose": 0.0, "gripper": 0.0}
+    cap = open_audio(rig.audio, backend=backend(), clock=lambda: 0.0, where="rig.yaml")
+    assert cap.rate == 48000
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"camra": {}}, r"rig.yaml: camra: unknown field"),
+    ({"audio": {"kind": "interface", "device": "UMC", "channels": [1, 1]}}, r"audio.channels: .*two different inputs"),
+    ({"workspace": {"low": [0.7, 0, 0], "high": [0.3, 1, 1]}}, r"workspace: .*low must be below high"),
+    ({"sync": {"latency": {"vidoe": 0.1}}}, r"sync.latency: unknown stream\(s\) \['vidoe'\]"),
+    ({"sync": {"latncy": {}}}, r"sync.latncy: unknown field"),
+    ({"arm": {"kind": "kuka", "host": "x"}}, r"arm.kind: .*'franka' or 'ur'.*got 'kuka'"),
+    ({"kind": "moon"}, r"kind: expected 'real' or 'sim', got 'moon'"),
+])
+def test_bad_rig_files_name_the_field(write_rig, change, match):
+    with pytest.raises(RigError, match=match) as info:
+        load_rig(write_rig({**REAL, **change}))
+    assert "rig.yaml" in str(info.value) and isinstance(info.value, SoundactError)
+
+
+def test_sim_rig_refuses_latency_and_unknown_settings():
+    with pytest.raises(RigError, match="no latency"):
+        parse_rig({"kind": "sim", "sync": {"latency": {"audio": 0.1}}}, "sim.yaml")
+    with pytest.raises(RigError, match=r"sim.yaml: sim.setting: .*in_distribution"):
+        parse_rig({"kind": "sim", "sim": {"setting": "moon"}}, "sim.yaml")
+
+
+def test_unknown_audio_device_lists_what_is_there(write_rig):
+    rig = load_rig(write_rig({**REAL, "audio": {"kind": "two_devices", "left": {"device": "USB Mic L"},
+                                                "right": {"device": "Rode"}}}))
+    with pytest.raises(RigError, match=r"rig.yaml: audio.right.device: no input device 'Rode'; input devices: "
+                                       r"1: 'USB Mic L' \(1 ch, 48000 Hz\); 2: 'USB Mic R'"):
+        open_audio(rig.audio, backend=backend(), clock=lambda: 0.0, where="rig.yaml")
+
+
+def test_a_device_at_another_rate_or_with_too_few_channels_is_refused():
+    rig = parse_rig(REAL, "rig.yaml")
+    with pytest.raises(RigError, match=r"audio.left.device: device 'USB Mic L' cannot record 1 channel\(s\) at 48000 Hz "
+                                       r"\(its default rate is 44100 Hz"):
+        open_audio(rig.audio, backend=backend(rates=(44100,)), clock=lambda: 0.0, where="rig.yaml")
+    iface = parse_rig({**REAL, "audio": {"kind": "interface", "device": "USB Mic L", "channels": [1, 2]}}, "rig.yaml")
+    with pytest.raises(RigError, match=r"audio.device: device 'USB Mic L' has 1 input channel\(s\), the rig needs input 2"):
+        open_audio(iface.audio, backend=backend(), clock=lambda: 0.0, where="rig.yaml")
+    ambiguous = parse_rig({**REAL, "audio": {"kind": "interface", "device": "USB", "channels": [1, 2]}}, "rig.yaml")
+    with pytest.raises(RigError, match=r"'USB' matches several input devices"):
+        open_audio(ambiguous.audio, backend=backend(channels=2), clock=lambda: 0.0, where="rig.yaml")
+
+
+def test_missing_rig_file_and_bad_yaml(tmp_path):
+    with pytest.raises(RigError, match="no such rig file"):
+        load_rig(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("kind: [real\n")
+    with pytest.raises(RigError, match="bad.yaml: not valid YAML"):
+        load_rig(bad)
