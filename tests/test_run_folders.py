@@ -124,7 +124,7 @@ def test_a_kill_before_the_first_logged_row_leaves_the_log_header(dataset, tmp_p
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                           env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert proc.returncode == 9, proc.stderr[-2000:]
-    assert (run / "metrics.csv").read_text().splitlines() == ["step,epoch,loss,lr,seconds"]
+    assert (run / "metrics.csv").read_text().splitlines() == ["step,epoch,loss,lr,seconds,val_loss"]
     # resuming appends below that header
     train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=3, progress=False, log_every=1)
     with open(run / "metrics.csv") as fh:

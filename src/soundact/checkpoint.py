@@ -31,8 +31,12 @@ class CheckpointError(SoundactError, ValueError):
     """A checkpoint or training state that cannot be used; the message names the file and what is wrong."""
 
 
+def _temp_name(path: Path, pid: int | str) -> Path:
+    return path.with_name(f".{path.name}.tmp-{pid}")
+
+
 def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = _temp_name(path, os.getpid())
     try:
         write(tmp)
         with open(tmp, "rb") as fh:
@@ -41,6 +45,15 @@ def _atomic(path: Path, write) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def remove_stale_temps(run_dir: str | Path) -> list[Path]:
+    """Delete the half-written checkpoint files a killed run left (its ``finally`` never ran); the files they
+    were to replace are intact. Call it only where no other process is writing into ``run_dir``."""
+    stale = [p for name in (STATE_FILE, MODEL_FILE) for p in Path(run_dir).glob(_temp_name(Path(name), "*").name)]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def save_policy(path: str | Path, policy: torch.nn.Module, extra: dict[str, Any] | None = None) -> Path:

@@ -1,11 +1,17 @@
-"""Behaviour cloning of a spec on an episode dataset.
+"""Behaviour cloning of a spec on an episode dataset: :class:`Trainer` (and :func:`train`, its one-call form).
 
 AdamW, a cosine schedule with warm-up and an EMA of the weights (diffusers' implementations, as Diffusion
-Policy and ManiWAV use), gradient clipping, bf16 autocast where the spec's precision resolves to it (``auto``: where the device runs bf16 natively), a CSV loss log, and
-atomic checkpoints every ``checkpoint_every`` steps. The data order is a seeded permutation per epoch, so a
-resumed run sees exactly the batches the interrupted one would have. Under ``torchrun`` each process takes
-its share of every batch permutation and the model is wrapped in DistributedDataParallel (gloo on CPU,
-nccl on GPU); only rank 0 writes.
+Policy and ManiWAV use), gradient clipping, bf16 autocast where the spec's precision resolves to it (``auto``:
+where the device runs bf16 natively), a CSV loss log (and TensorBoard's, when it is installed), a validation
+loss on held-out episodes, a loss plot at the end, and atomic checkpoints every ``checkpoint_every`` steps.
+
+Resuming is exact: the data order is a seeded permutation per epoch, and every random state the run draws
+from (Python's, NumPy's, torch's CPU and CUDA generators, which the augmentations and the diffusion noise use)
+is saved with each checkpoint and restored, so a run killed at any moment and resumed ends with the weights an
+uninterrupted run of the same spec and seed ends with, bit for bit (on one device; CUDA kernels that are not
+deterministic are outside this). DataLoader workers take their seeds from (seed, epoch, step), never from the
+global generator. Under ``torchrun`` each process takes its share of every batch permutation and the model is
+wrapped in DistributedDataParallel (gloo on CPU, nccl on GPU); only rank 0 writes.
 """
 
 from __future__ import annotations
@@ -18,22 +24,31 @@ import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import DataLoader, Dataset, get_worker_info
+from torch.utils.data._utils.collate import default_collate
 
-from ..checkpoint import MODEL_FILE, STATE_FILE, check_run_dir, clear_run_dir, save_policy, save_train_state
+from ..checkpoint import (MODEL_FILE, STATE_FILE, check_run_dir, clear_run_dir, remove_stale_temps, save_policy,
+                          save_train_state)
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..errors import TrainingError
 from ..policy import SoundActPolicy
 from ..precision import choose_precision
-from ..specs import PolicySpec, dump_spec, same_spec
+from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
 
 log = logging.getLogger(__name__)
 METRICS_FILE = "metrics.csv"
 SPEC_FILE = "spec.yaml"
+PLOT_FILE = "loss.png"
+TENSORBOARD_DIR = "tensorboard"
+METRICS_HEADER = ["step", "epoch", "loss", "lr", "seconds", "val_loss"]
+AUTO_VAL_EPISODES, AUTO_VAL_MIN_DATASET = 3, 10  # training.val_episodes: auto
+VAL_ITEMS = 64  # windows of the held-out episodes each validation loss averages over
+VAL_SEED = 0x5EED  # the diffusion noise and timesteps of every validation loss: the same draws at every step
 
 
 @dataclass
@@ -43,6 +58,7 @@ class TrainResult:
     final_loss: float
     seconds: float
     policy: SoundActPolicy | None = None  # the trained (raw, not EMA) policy, still in memory
+    val_loss: float | None = None  # the last validation loss (EMA weights), None without held-out episodes
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -55,8 +71,397 @@ def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def _mix(*parts: int) -> int:
+    """A 63-bit seed from a few ints (splitmix64 steps): nearby inputs give unrelated seeds."""
+    x = 0x9E3779B97F4A7C15
+    for p in parts:
+        x = (x ^ (int(p) & 0xFFFFFFFFFFFFFFFF)) * 0xBF58476D1CE4E5B9 & 0xFFFFFFFFFFFFFFFF
+        x = (x ^ (x >> 31)) * 0x94D049BB133111EB & 0xFFFFFFFFFFFFFFFF
+    return x >> 1
+
+
+# -- random states -----------------------------------------------------------------------------------------
+def rng_state(device: torch.device) -> dict[str, Any]:
+    """Every generator a training step can draw from, as tensors and plain data (``weights_only`` loads it)."""
+    version, internal, gauss = random.getstate()
+    np_state = np.random.get_state(legacy=False)
+    state: dict[str, Any] = {
+        "python": [version, list(internal), gauss],
+        "numpy": {"bit_generator": np_state["bit_generator"], "key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+                  "pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
+                  "gauss": float(np_state["gauss"])},
+        "torch": torch.get_rng_state(),
+    }
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_rng_state(state: dict[str, Any], device: torch.device) -> None:
+    """Restore what :func:`rng_state` saved (a state from an older run may hold only ``torch``)."""
+    if "python" in state:
+        version, internal, gauss = state["python"]
+        random.setstate((int(version), tuple(int(x) for x in internal), gauss))
+    if "numpy" in state:
+        s = state["numpy"]
+        np.random.set_state({"bit_generator": s["bit_generator"],
+                             "state": {"key": s["key"].numpy().astype(np.uint32), "pos": int(s["pos"])},
+                             "has_gauss": int(s["has_gauss"]), "gauss": float(s["gauss"])})
+    torch.set_rng_state(state["torch"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+class _EpochItems(Dataset):
+    """One epoch's items for this process, in order. In a DataLoader worker each item first seeds torch,
+    NumPy and Python from (seed, epoch, position), so anything an item draws is the same whichever worker
+    makes it and wherever a resumed run's loader starts. In the main process nothing is reseeded: there the
+    items draw from the global generators, whose states the checkpoints hold."""
+
+    def __init__(self, dataset: Dataset, indices: list[int], seed: int, epoch: int, offset: int):
+        self.dataset, self.indices = dataset, indices
+        self.seed, self.epoch, self.offset = seed, epoch, offset
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> Any:
+        if get_worker_info() is not None:
+            s = _mix(self.seed, self.epoch, self.offset + i)
+            torch.manual_seed(s)
+            np.random.seed(s % (2**32))
+            random.seed(s)
+        return self.dataset[self.indices[i]]
+
+
 def fit_normalizer(policy: SoundActPolicy, dataset: ObservationWindows) -> None:
     policy.normalizer.fit({k: torch.from_numpy(v) for k, v in dataset.lowdim_arrays().items()})
+
+
+def validation_episodes(setting: str | int, num_episodes: int, where: str = "the dataset") -> list[int]:
+    """The held-out episodes ``training.val_episodes`` asks for: spread evenly over the dataset, so they do
+    not all come from its start or end (collection order can follow the scenarios)."""
+    if setting == "auto":
+        k = AUTO_VAL_EPISODES if num_episodes >= AUTO_VAL_MIN_DATASET else 0
+    else:
+        k = int(setting)
+        if k >= num_episodes:
+            raise TrainingError(f"training.val_episodes = {k} leaves no episode to train on: {where} has "
+                                f"{num_episodes} episode(s); use fewer, or 0 for no validation loss")
+    return sorted({int((i + 0.5) * num_episodes / k) for i in range(k)}) if k else []
+
+
+def _same_run_spec(saved: str, spec: PolicySpec) -> bool:
+    """Whether a run folder's saved spec is ``spec``; the saved one is resolved first, so a run written before a
+    field with a default existed still matches the spec that has it."""
+    import yaml
+
+    if same_spec(saved, spec):
+        return True
+    try:
+        return same_spec(resolve_spec(yaml.safe_load(saved), "the run's saved spec"), spec)
+    except (SpecError, yaml.YAMLError, TypeError, ValueError):
+        return False
+
+
+class Trainer:
+    """One training run: ``Trainer(spec, data, run_dir, ...).run()``; :func:`train` documents the arguments.
+
+    The parts: :meth:`setup` (device, run folder, data, model, optimizer; resumes via :meth:`resume`),
+    :meth:`batches`, :meth:`step` (one optimizer step), :meth:`validate`, :meth:`checkpoint`, :meth:`log`,
+    :meth:`finish` (log files closed, loss plot written)."""
+
+    def __init__(
+        self,
+        spec: PolicySpec,
+        data: str | Path,
+        run_dir: str | Path,
+        *,
+        device: str | None = None,
+        max_steps: int | None = None,
+        num_workers: int = 0,
+        progress: bool = True,
+        log_every: int = 10,
+        overwrite: bool = False,
+        tensorboard: bool | None = None,
+    ):
+        if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+            raise TrainingError(f"max_steps must be an int >= 1 (or None for the spec's epochs), got {max_steps!r}")
+        self.spec, self.data, self.run_dir = spec, data, Path(run_dir)
+        self.device_name, self.max_steps, self.num_workers = device, max_steps, num_workers
+        self.progress, self.log_every, self.overwrite = progress, log_every, overwrite
+        self.tensorboard = tensorboard
+        self.steps_done = 0
+        self.last_loss = float("nan")
+        self.last_val: float | None = None
+        self._log_fh = self._csv = self._tb = self._bar = None
+
+    # -- setup ---------------------------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Everything before the first step; a run folder that cannot be used is refused before data is read."""
+        from diffusers.optimization import get_cosine_schedule_with_warmup
+        from diffusers.training_utils import EMAModel
+
+        self.rank, self.world, local_rank = _dist_info()
+        self.distributed = self.world > 1
+        device = self.device_name or (f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+        self.dev = dev = torch.device(device)
+        if self.distributed and not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+        # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
+        choice = choose_precision(self.spec.training.precision, dev)
+        if self.rank == 0:
+            log.info("%s", choice.describe())
+            if self.progress:
+                print(choice.describe())
+        if choice.precision != self.spec.training.precision:
+            self.spec = self.spec.model_copy(deep=True)
+            self.spec.training.precision = choice.precision
+        self.use_bf16 = choice.bf16
+        spec, t = self.spec, self.spec.training
+        _seed_everything(t.seed + self.rank)
+        state = check_run_dir(self.run_dir, dump_spec(spec), overwrite=self.overwrite,
+                              same=lambda saved: _same_run_spec(saved, spec))
+
+        store = EpisodeStore.open(self.data)
+        # a resumed run keeps the split it started with (a state from before validation existed: none)
+        if state is not None:
+            self.val_episodes = [int(e) for e in state.get("val_episodes", [])]
+        else:
+            self.val_episodes = validation_episodes(t.val_episodes, store.num_episodes, str(store.path))
+        train_episodes = [e for e in range(store.num_episodes) if e not in set(self.val_episodes)]
+        silent = spec.audio_encoder is None  # only a policy that hears needs sound
+        self.dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
+                                          episodes=train_episodes if self.val_episodes else None, silent_audio=silent)
+        self.policy = SoundActPolicy(spec)
+        fit_normalizer(self.policy, self.dataset)  # on the training episodes only
+        self.policy.to(dev)
+        self.val_batches = self._val_batches(store, silent) if self.val_episodes else []
+
+        self.per_rank_batch = max(1, t.batch_size // self.world)
+        self.steps_per_epoch = max(1, len(self.dataset) // (self.per_rank_batch * self.world))
+        self.total_steps = t.epochs * self.steps_per_epoch
+        if self.max_steps is not None:
+            self.total_steps = min(self.total_steps, self.max_steps)
+
+        self.params = [p for p in self.policy.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(self.params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+        self.schedule = get_cosine_schedule_with_warmup(self.optimizer, min(t.warmup_steps, self.total_steps // 2),
+                                                        self.total_steps)
+        self.ema = EMAModel(self.params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0)
+
+        if self.rank == 0 and self.run_dir.is_dir():
+            for stale in remove_stale_temps(self.run_dir):
+                log.info("removed %s, a checkpoint a killed run was writing", stale)
+        if state is not None:
+            self.resume(state)
+        elif self.rank == 0:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if self.overwrite:
+                clear_run_dir(self.run_dir, (METRICS_FILE, PLOT_FILE))
+            (self.run_dir / SPEC_FILE).write_text(dump_spec(spec))
+
+        self.model = self.policy
+        if self.distributed:
+            self.model = torch.nn.parallel.DistributedDataParallel(
+                self.policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
+            )
+        self._open_logs()
+
+    def resume(self, state: dict[str, Any]) -> None:
+        """Continue from a training state: weights, optimizer, schedule, EMA, step and every random state."""
+        self.policy.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.ema.load_state_dict(state["ema"])
+        self.ema.shadow_params = [p.to(self.dev) for p in self.ema.shadow_params]
+        self.steps_done = int(state["step"])
+        ranks = state.get("rng_ranks")
+        rng = ranks[self.rank] if ranks and len(ranks) == self.world else state["rng"]
+        set_rng_state(rng, self.dev)
+        if self.rank == 0:
+            log.info("resumed %s at step %d", self.run_dir, self.steps_done)
+
+    def _val_batches(self, store: EpisodeStore, silent: bool) -> list[dict[str, torch.Tensor]]:
+        """A fixed set of held-out windows (read once), in batches on the device."""
+        val = ObservationWindows(store, self.spec.observation, self.spec.action, episodes=self.val_episodes,
+                                 verify=False, silent_audio=silent)  # the store was verified once, above
+        n = min(VAL_ITEMS, len(val))
+        picks = np.linspace(0, len(val) - 1, n).round().astype(int).tolist()
+        size = max(1, self.spec.training.batch_size)
+        return [{k: v.to(self.dev) for k, v in default_collate([val[i] for i in picks[j:j + size]]).items()}
+                for j in range(0, n, size)]
+
+    # -- the loop --------------------------------------------------------------------------------------------
+    def batches(self) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
+        """(epoch, batch) from the current step to the end, each epoch a seeded permutation."""
+        t, world, rank, per_rank = self.spec.training, self.world, self.rank, self.per_rank_batch
+        while self.steps_done < self.total_steps:
+            epoch = self.steps_done // self.steps_per_epoch
+            skip = self.steps_done - epoch * self.steps_per_epoch  # batches of this epoch done before a resume
+            if skip == 0:
+                # the one draw a DataLoader used to take from the global generator at each epoch's start: kept so
+                # runs give the numbers they gave before loaders had their own generator (a resume mid-epoch
+                # made that draw again, which broke exact resuming)
+                torch.empty((), dtype=torch.int64).random_()
+            order = torch.randperm(len(self.dataset), generator=torch.Generator().manual_seed(t.seed * 100003 + epoch))
+            order = order[: self.steps_per_epoch * per_rank * world].view(self.steps_per_epoch, world, per_rank)
+            mine = order[skip:, rank].reshape(-1).tolist()
+            items = _EpochItems(self.dataset, mine, t.seed + rank, epoch, skip * per_rank)
+            loader = DataLoader(items, batch_size=per_rank, shuffle=False, num_workers=self.num_workers,
+                                drop_last=True,
+                                generator=torch.Generator().manual_seed(_mix(t.seed, rank, epoch, skip)))
+            for batch in loader:
+                yield epoch, batch
+                if self.steps_done >= self.total_steps:
+                    return
+
+    def step(self, batch: dict[str, torch.Tensor]) -> float:
+        """One optimizer step on ``batch``; returns its loss."""
+        batch = {k: v.to(self.dev, non_blocking=True) for k, v in batch.items()}
+        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.use_bf16):
+            loss = self.model(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.params, self.spec.training.grad_clip)
+        self.optimizer.step()
+        self.schedule.step()
+        self.ema.step(self.params)
+        self.steps_done += 1
+        self.last_loss = float(loss.detach())
+        if not math.isfinite(self.last_loss):
+            raise FloatingPointError(f"loss became {self.last_loss} at step {self.steps_done}; lower training.lr?")
+        return self.last_loss
+
+    @torch.no_grad()
+    def validate(self) -> float:
+        """The loss of the EMA weights on the held-out windows, with the same noise and timesteps every time
+        (so values are comparable across steps); the training generators are left as they were."""
+        policy, ema = self.policy, self.ema
+        ema.store(self.params)
+        ema.copy_to(self.params)
+        policy.eval()  # no augmentation, norm statistics untouched
+        devices = [self.dev] if self.dev.type == "cuda" else []
+        try:
+            with torch.random.fork_rng(devices=devices):
+                torch.manual_seed(VAL_SEED)
+                total = n = 0
+                for batch in self.val_batches:
+                    with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.use_bf16):
+                        loss = policy(batch)
+                    b = len(batch["action"])
+                    total, n = total + float(loss) * b, n + b
+        finally:
+            ema.restore(self.params)
+            policy.train()
+        self.last_val = total / n
+        return self.last_val
+
+    def checkpoint(self) -> None:
+        """Training state, then the EMA policy, each written atomically (a kill leaves the previous file)."""
+        rng = rng_state(self.dev)
+        ranks = None
+        if self.distributed:  # every process's generators, so each resumes its own
+            ranks = [None] * self.world
+            torch.distributed.all_gather_object(ranks, rng)
+        if self.rank != 0:
+            return
+        state = {"spec": dump_spec(self.spec), "step": self.steps_done, "model": self.policy.state_dict(),
+                 "optimizer": self.optimizer.state_dict(), "schedule": self.schedule.state_dict(),
+                 "ema": self.ema.state_dict(), "rng": rng, "val_episodes": list(self.val_episodes)}
+        if ranks is not None:
+            state["rng_ranks"] = ranks
+        save_train_state(self.run_dir / STATE_FILE, state)
+        self.ema.store(self.params)
+        self.ema.copy_to(self.params)
+        save_policy(self.run_dir / MODEL_FILE, self.policy, extra={"step": self.steps_done, "ema": True})
+        self.ema.restore(self.params)
+
+    # -- logs ------------------------------------------------------------------------------------------------
+    def _open_logs(self) -> None:
+        from tqdm.auto import tqdm
+
+        step = self.steps_done
+        self._bar = tqdm(total=self.total_steps, initial=step, disable=not self.progress or self.rank != 0,
+                         desc=f"train {self.spec.name}", unit="step", dynamic_ncols=True)
+        if self.rank != 0:
+            return
+        path = self.run_dir / METRICS_FILE
+        if path.exists() and path.stat().st_size > 0:
+            _rewrite_rows(path, step)  # rows after the checkpoint we resume from go; an older header is updated
+        new_log = not path.exists() or path.stat().st_size == 0
+        self._log_fh = open(path, "a", newline="")
+        self._csv = csv.writer(self._log_fh)
+        if new_log:
+            self._csv.writerow(METRICS_HEADER)
+            self._log_fh.flush()  # the header is on disk now, even if the run is killed before its first row
+        self._tb = self._open_tensorboard(step)
+        self._start = time.time()
+
+    def _open_tensorboard(self, step: int):
+        if self.tensorboard is False:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # optional: pip install 'soundact[tensorboard]'
+            if self.tensorboard:
+                raise TrainingError("tensorboard=True but TensorBoard is not installed: pip install "
+                                    "'soundact[tensorboard]' (or leave tensorboard unset)") from None
+            return None
+        # purge_step: events a killed run wrote after the checkpoint we resume from are dropped
+        return SummaryWriter(str(self.run_dir / TENSORBOARD_DIR), purge_step=step or None)
+
+    def log(self, epoch: int, val_loss: float | None = None, row: bool = True) -> None:
+        """The progress bar; with ``row``, a metrics row (and TensorBoard scalars) for the current step."""
+        self._bar.update(1)
+        self._bar.set_postfix(loss=f"{self.last_loss:.4f}", epoch=epoch)
+        if self._csv is None or not row:
+            return
+        step, lr = self.steps_done, self.schedule.get_last_lr()[0]
+        self._csv.writerow([step, epoch, f"{self.last_loss:.6f}", f"{lr:.3e}", f"{time.time() - self._start:.1f}",
+                            "" if val_loss is None else f"{val_loss:.6f}"])
+        self._log_fh.flush()
+        if self._tb is not None:
+            self._tb.add_scalar("loss/train", self.last_loss, step)
+            self._tb.add_scalar("lr", lr, step)
+            if val_loss is not None:
+                self._tb.add_scalar("loss/val", val_loss, step)
+
+    def finish(self, completed: bool) -> None:
+        """Close the logs; after a completed run, plot the losses."""
+        if self._bar is not None:
+            self._bar.close()
+        if self._log_fh is not None:
+            self._log_fh.close()
+            self._log_fh = self._csv = None
+        if self._tb is not None:
+            self._tb.close()
+            self._tb = None
+        if completed and self.rank == 0:
+            plot_losses(self.run_dir / METRICS_FILE, self.run_dir / PLOT_FILE, title=self.spec.name)
+
+    def run(self) -> TrainResult:
+        self.setup()
+        t = self.spec.training
+        start = time.time()
+        completed = False
+        self.policy.train()
+        try:
+            for epoch, batch in self.batches():
+                self.step(batch)
+                step, last = self.steps_done, self.steps_done == self.total_steps
+                due = self.val_batches and self.rank == 0 and (step % t.val_every == 0 or last)
+                val = self.validate() if due else None
+                self.log(epoch, val, row=step % self.log_every == 0 or last or val is not None)
+                if step % t.checkpoint_every == 0 or last:
+                    self.checkpoint()
+            completed = True
+        finally:
+            self.finish(completed)
+        if self.distributed:
+            torch.distributed.barrier()
+        return TrainResult(self.run_dir, self.steps_done, self.last_loss, time.time() - start, self.policy,
+                           self.last_val)
 
 
 def train(
@@ -70,150 +475,16 @@ def train(
     progress: bool = True,
     log_every: int = 10,
     overwrite: bool = False,
+    tensorboard: bool | None = None,
 ) -> TrainResult:
     """Train ``spec`` on the dataset at ``data``; checkpoints and logs go to ``run_dir`` (resumed if present).
 
     ``overwrite`` starts afresh over whatever run ``run_dir`` holds; without it a run of another spec, or a
-    trained model without its training state, is refused (:class:`~soundact.errors.TrainingError`)."""
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
-        raise TrainingError(f"max_steps must be an int >= 1 (or None for the spec's epochs), got {max_steps!r}")
-    from diffusers.optimization import get_cosine_schedule_with_warmup
-    from diffusers.training_utils import EMAModel
-    from tqdm.auto import tqdm
-
-    rank, world, local_rank = _dist_info()
-    distributed = world > 1
-    if device is None:
-        device = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(device)
-    if distributed and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
-    run_dir = Path(run_dir)
-    # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
-    choice = choose_precision(spec.training.precision, dev)
-    if rank == 0:
-        log.info("%s", choice.describe())
-        if progress:
-            print(choice.describe())
-    if choice.precision != spec.training.precision:
-        spec = spec.model_copy(deep=True)
-        spec.training.precision = choice.precision
-    t = spec.training
-    _seed_everything(t.seed + rank)
-    # before the data is read: a run folder that cannot be used is refused first, and nothing is touched
-    state = check_run_dir(run_dir, dump_spec(spec), overwrite=overwrite, same=lambda saved: same_spec(saved, spec))
-
-    store = EpisodeStore.open(data)
-    dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
-                                 silent_audio=spec.audio_encoder is None)  # only a policy that hears needs sound
-    policy = SoundActPolicy(spec)
-    fit_normalizer(policy, dataset)
-    policy.to(dev)
-
-    per_rank_batch = max(1, t.batch_size // world)
-    steps_per_epoch = max(1, len(dataset) // (per_rank_batch * world))
-    total_steps = t.epochs * steps_per_epoch
-    if max_steps is not None:
-        total_steps = min(total_steps, max_steps)
-
-    params = [p for p in policy.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
-    schedule = get_cosine_schedule_with_warmup(optimizer, min(t.warmup_steps, total_steps // 2), total_steps)
-    ema = EMAModel(params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0)
-
-    step = 0
-    state_path = run_dir / STATE_FILE
-    if state is not None:
-        policy.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        schedule.load_state_dict(state["schedule"])
-        ema.load_state_dict(state["ema"])
-        ema.shadow_params = [p.to(dev) for p in ema.shadow_params]
-        step = int(state["step"])
-        torch.set_rng_state(state["rng"]["torch"])
-        if rank == 0:
-            log.info("resumed %s at step %d", run_dir, step)
-    elif rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if overwrite:
-            clear_run_dir(run_dir, (METRICS_FILE,))
-        (run_dir / SPEC_FILE).write_text(dump_spec(spec))
-
-    model = policy
-    if distributed:
-        model = torch.nn.parallel.DistributedDataParallel(
-            policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
-        )
-    use_bf16 = choice.bf16
-
-    def checkpoint() -> None:
-        if rank != 0:
-            return
-        save_train_state(state_path, {
-            "spec": dump_spec(spec), "step": step, "model": policy.state_dict(),
-            "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
-            "ema": ema.state_dict(), "rng": {"torch": torch.get_rng_state()},
-        })
-        ema.store(params)
-        ema.copy_to(params)
-        save_policy(run_dir / MODEL_FILE, policy, extra={"step": step, "ema": True})
-        ema.restore(params)
-
-    metrics_path = run_dir / METRICS_FILE
-    if rank == 0 and step and metrics_path.exists():
-        _drop_rows_after(metrics_path, step)  # rows logged after the checkpoint we resumed from
-    new_log = rank == 0 and (not metrics_path.exists() or metrics_path.stat().st_size == 0)
-    log_fh = open(metrics_path, "a", newline="") if rank == 0 else None
-    writer = csv.writer(log_fh) if log_fh else None
-    if new_log and writer:
-        writer.writerow(["step", "epoch", "loss", "lr", "seconds"])
-        log_fh.flush()  # the header is on disk now, even if the run is killed before its first row
-
-    start = time.time()
-    last_loss = float("nan")
-    bar = tqdm(total=total_steps, initial=step, disable=not progress or rank != 0, desc=f"train {spec.name}",
-               unit="step", dynamic_ncols=True)
-    policy.train()
-    try:
-        while step < total_steps:
-            epoch = step // steps_per_epoch
-            order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(t.seed * 100003 + epoch))
-            order = order[: steps_per_epoch * per_rank_batch * world].view(steps_per_epoch, world, per_rank_batch)
-            skip = step - epoch * steps_per_epoch  # batches of this epoch already done before a resume
-            mine = order[skip:, rank].reshape(-1).tolist()
-            loader = DataLoader(Subset(dataset, mine), batch_size=per_rank_batch, shuffle=False,
-                                num_workers=num_workers, drop_last=True)
-            for batch in loader:
-                batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-                with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_bf16):
-                    loss = model(batch)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(params, t.grad_clip)
-                optimizer.step()
-                schedule.step()
-                ema.step(params)
-                step += 1
-                last_loss = float(loss.detach())
-                if not math.isfinite(last_loss):
-                    raise FloatingPointError(f"loss became {last_loss} at step {step}; lower training.lr?")
-                bar.update(1)
-                bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
-                if writer and (step % log_every == 0 or step == total_steps):
-                    writer.writerow([step, epoch, f"{last_loss:.6f}", f"{schedule.get_last_lr()[0]:.3e}",
-                                     f"{time.time() - start:.1f}"])
-                    log_fh.flush()
-                if step % t.checkpoint_every == 0 or step == total_steps:
-                    checkpoint()
-                if step >= total_steps:
-                    break
-    finally:
-        bar.close()
-        if log_fh:
-            log_fh.close()
-    if distributed:
-        torch.distributed.barrier()
-    return TrainResult(run_dir, step, last_loss, time.time() - start, policy)
+    trained model without its training state, is refused (:class:`~soundact.errors.TrainingError`).
+    ``tensorboard``: None logs to ``run_dir/tensorboard`` when TensorBoard is installed, False never, True
+    requires it. ``max_steps`` caps the optimizer steps (default: the spec's epochs)."""
+    return Trainer(spec, data, run_dir, device=device, max_steps=max_steps, num_workers=num_workers,
+                   progress=progress, log_every=log_every, overwrite=overwrite, tensorboard=tensorboard).run()
 
 
 def _fits_in_memory(store: EpisodeStore, limit_bytes: float = 4 * 2**30) -> bool:
@@ -223,11 +494,64 @@ def _fits_in_memory(store: EpisodeStore, limit_bytes: float = 4 * 2**30) -> bool
     return size < limit_bytes
 
 
-def _drop_rows_after(path: Path, step: int) -> None:
+def _rewrite_rows(path: Path, step: int) -> None:
+    """Keep the rows up to ``step`` under the current header (rows of an older header are padded; a row a kill
+    cut short is dropped), written atomically."""
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
-    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= step]
-    tmp = path.with_suffix(".tmp")
+    header = rows[0] if rows else []
+    kept = [METRICS_HEADER]
+    for r in rows[1:]:
+        if len(r) != len(header) or not r[0].isdigit() or int(r[0]) > step:
+            continue
+        rec = dict(zip(header, r))
+        kept.append([rec.get(k, "") for k in METRICS_HEADER])
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "w", newline="") as fh:
         csv.writer(fh).writerows(kept)
     os.replace(tmp, path)
+
+
+def read_metrics(path: str | Path) -> dict[str, list[tuple[int, float]]]:
+    """``{"loss": [(step, value), ...], "val_loss": [...]}`` from a run's metrics.csv (empty cells skipped)."""
+    out: dict[str, list[tuple[int, float]]] = {"loss": [], "val_loss": []}
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            for key in out:
+                value = row.get(key) or ""
+                if value.strip():
+                    out[key].append((int(row["step"]), float(value)))
+    return out
+
+
+def plot_losses(metrics: str | Path, out: str | Path, title: str = "") -> Path | None:
+    """``loss.png``: the training loss and (where there is one) the validation loss against the step.
+    matplotlib's Agg canvas, no display needed; without matplotlib, a log line and no plot."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        log.warning("matplotlib is not installed: no %s", out)
+        return None
+    series = read_metrics(metrics)
+    fig = Figure(figsize=(6, 3.6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for key, label, style in (("loss", "train (batch)", "-"), ("val_loss", "validation (EMA, held-out)", "o-")):
+        if series[key]:
+            steps, values = zip(*series[key])
+            ax.plot(steps, values, style, label=label, markersize=3, linewidth=1)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    if all(v > 0 for _, v in series["loss"] + series["val_loss"]) and series["loss"]:
+        ax.set_yscale("log")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if series["loss"] or series["val_loss"]:
+        ax.legend()
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}.png")
+    fig.savefig(tmp)
+    os.replace(tmp, out)
+    return out
