@@ -88,3 +88,20 @@ def test_missing_rig_file_and_bad_yaml(tmp_path):
     bad.write_text("kind: [real\n")
     with pytest.raises(RigError, match="bad.yaml: not valid YAML"):
         load_rig(bad)
+
+
+def test_the_rig_files_in_the_docs_are_valid():
+    import re
+
+    import yaml
+
+    from helpers import ROOT
+
+    text = (ROOT / "docs" / "robot.md").read_text()
+    blocks = [yaml.safe_load(b) for b in re.findall(r"```yaml\n(.*?)```", text, re.S)]
+    full = [b for b in blocks if "kind" in b]
+    assert {b["kind"] for b in full} == {"real", "sim"}
+    for b in full:
+        parse_rig(b, "docs/robot.md")
+    interface = next(b for b in blocks if "kind" not in b)  # the UMC404HD audio section
+    parse_rig({**full[0], **interface}, "docs/robot.md")
