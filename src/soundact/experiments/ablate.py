@@ -8,7 +8,8 @@ fixed episodes alone move in steps of 0.1.
 
 Every finished piece is kept on disk (``runs/<spec>-seed<k>/done.json``, ``eval-<setting>.json``,
 ``eval-in_distribution-fresh.json``), so the command can be stopped and run again: it skips what is done and
-resumes an interrupted training run.
+resumes an interrupted training run. The (spec, seed) tasks run one after another here or in parallel on a Ray
+cluster (:mod:`.executors`); either way they write the same files.
 """
 
 from __future__ import annotations
@@ -82,7 +83,81 @@ def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = 
     return out
 
 
-def run_matrix(
+@dataclass(frozen=True)
+class EvalJob:
+    """One evaluation of a task: ``scenarios`` of ``setting``, results in the run folder's ``file``."""
+
+    setting: str
+    file: str
+    scenarios: tuple
+    fresh: bool
+
+
+@dataclass(frozen=True)
+class MatrixTask:
+    """One (spec, seed) of the matrix: everything a worker needs, nothing it must look up (picklable)."""
+
+    spec_name: str
+    seed: int
+    spec: object  # the resolved PolicySpec, training.seed set
+    data: str
+    run_dir: str
+    jobs: tuple[EvalJob, ...]
+    device: str | None
+    max_steps: int | None
+    eval_kwargs: dict
+    progress: bool
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    spec_name: str
+    seed: int
+    steps: int
+    # outcomes[setting] = [(success, precise, side, fresh), ...] over the task's jobs of that setting
+    outcomes: dict[str, list[tuple[bool, bool, str, bool]]]
+
+
+def _result_is_current(path: Path, job: EvalJob):
+    """The stored result of ``job`` if it is there and from the same episodes, else None."""
+    res = json.loads(path.read_text()) if path.exists() else None
+    if res is None or [e["seed"] for e in res["episodes"]] != [s.seed for s in job.scenarios]:
+        return None  # missing, or from another episode count
+    return res
+
+
+def task_is_done(task: MatrixTask) -> bool:
+    """Whether every output of ``task`` is on disk (then :func:`run_task` only reads them)."""
+    run_dir = Path(task.run_dir)
+    return (run_dir / "done.json").exists() and all(
+        _result_is_current(run_dir / j.file, j) is not None for j in task.jobs)
+
+
+def run_task(task: MatrixTask) -> TaskResult:
+    """Train the task's run unless it is done, evaluate what is missing, and return its outcomes."""
+    run_dir = Path(task.run_dir)
+    done = run_dir / "done.json"
+    if not done.exists():
+        result = train(task.spec, task.data, run_dir, device=task.device, max_steps=task.max_steps,
+                       progress=task.progress)
+        done.write_text(json.dumps({"steps": result.steps, "final_loss": result.final_loss}))
+    steps = int(json.loads(done.read_text())["steps"])
+    policy = None
+    outcomes: dict[str, list[tuple[bool, bool, str, bool]]] = {}
+    for job in task.jobs:
+        res_file = run_dir / job.file
+        res = _result_is_current(res_file, job)
+        if res is None:
+            policy = policy or load_policy(run_dir, device=task.device or "cpu")
+            res = evaluate(policy, job.setting, scenarios=list(job.scenarios), **task.eval_kwargs).to_json()
+            res_file.write_text(json.dumps(res, indent=2))
+        side = {s.seed: s.clock_side for s in job.scenarios}
+        outcomes.setdefault(job.setting, []).extend(
+            (bool(e["success"]), bool(e["precise_success"]), side[e["seed"]], job.fresh) for e in res["episodes"])
+    return TaskResult(task.spec_name, task.seed, steps, outcomes)
+
+
+def matrix_tasks(
     data: str | Path,
     out: str | Path,
     *,
@@ -97,12 +172,8 @@ def run_matrix(
     fresh_episodes: int = 40,
     overlay: str | Path | dict | None = None,
     progress: bool = True,
-) -> list[dict]:
-    """Train and evaluate what ``rows`` need; one dict per row (see :func:`write_table`).
-
-    ``fresh_episodes`` in-distribution episodes per seed besides the ten fixed ones (0: none); ``max_episodes``
-    caps the fixed ones. ``overlay`` is a further profile (a name, path or dict; tests: ``tiny``).
-    """
+) -> list[MatrixTask]:
+    """The (spec, seed) tasks ``rows`` need, in order (the arguments as :func:`run_matrix`'s)."""
     if fresh_episodes < 0:
         raise ValueError(f"fresh_episodes must be >= 0, got {fresh_episodes}")
     if not seeds:
@@ -118,36 +189,58 @@ def run_matrix(
     image_size = _dataset_image_size(data)
     eval_kwargs = dict(device=device or "cpu", image_size=image_size, progress=progress,
                        max_episode_steps=max_episode_steps)
-    # outcomes[(spec, setting, seed)] = [(success, precise, side, fresh), ...]
-    outcomes: dict[tuple[str, str, int], list[tuple[bool, bool, str, bool]]] = {}
-    steps: dict[str, set[int]] = {}
+    tasks = []
     for spec_name, settings in needed.items():
         base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
         for seed in seeds:
-            spec = load_spec(base, f"training.seed={seed}")  # validated, and recorded in composed_from
-            run_dir = out / "runs" / f"{spec_name}-seed{seed}"
-            done = run_dir / "done.json"
-            if not done.exists():
-                result = train(spec, data, run_dir, device=device, max_steps=max_steps, progress=progress)
-                done.write_text(json.dumps({"steps": result.steps, "final_loss": result.final_loss}))
-            steps.setdefault(spec_name, set()).add(int(json.loads(done.read_text())["steps"]))
-            policy = None
+            spec = base.model_copy(update={"training": base.training.model_copy(update={"seed": seed})})
+            jobs = []
             for setting in sorted(settings):
-                jobs = [(run_dir / f"eval-{setting}.json", scenario_set(setting)[:max_episodes], False)]
+                jobs.append(EvalJob(setting, f"eval-{setting}.json", tuple(scenario_set(setting)[:max_episodes]), False))
                 if setting == FRESH_SETTING and fresh_episodes:
-                    jobs.append((run_dir / f"eval-{setting}-fresh.json",
-                                 fresh_scenarios(fresh_episodes, seed, exclude), True))
-                cell = outcomes.setdefault((spec_name, setting, seed), [])
-                for res_file, scenarios, is_fresh in jobs:
-                    res = json.loads(res_file.read_text()) if res_file.exists() else None
-                    if res is None or [e["seed"] for e in res["episodes"]] != [s.seed for s in scenarios]:
-                        # missing, or from another episode count: (re)run it
-                        policy = policy or load_policy(run_dir, device=device or "cpu")
-                        res = evaluate(policy, setting, scenarios=scenarios, **eval_kwargs).to_json()
-                        res_file.write_text(json.dumps(res, indent=2))
-                    side = {s.seed: s.clock_side for s in scenarios}
-                    cell += [(bool(e["success"]), bool(e["precise_success"]), side[e["seed"]], is_fresh)
-                             for e in res["episodes"]]
+                    jobs.append(EvalJob(setting, f"eval-{setting}-fresh.json",
+                                        tuple(fresh_scenarios(fresh_episodes, seed, exclude)), True))
+            tasks.append(MatrixTask(spec_name, seed, spec, str(data), str(out / "runs" / f"{spec_name}-seed{seed}"),
+                                    tuple(jobs), device, max_steps, eval_kwargs, progress))
+    return tasks
+
+
+def run_matrix(
+    data: str | Path,
+    out: str | Path,
+    *,
+    specs_dir: str | Path = BUILTIN_SPECS,
+    profile: str | Path | None = None,
+    seeds: tuple[int, ...] = (0, 1, 2),
+    rows: list[Row] | None = None,
+    device: str | None = None,
+    max_steps: int | None = None,
+    max_episodes: int | None = None,
+    max_episode_steps: int | None = None,
+    fresh_episodes: int = 40,
+    overlay: str | Path | dict | None = None,
+    progress: bool = True,
+    executor=None,
+) -> list[dict]:
+    """Train and evaluate what ``rows`` need; one dict per row (see :func:`write_table`).
+
+    ``fresh_episodes`` in-distribution episodes per seed besides the ten fixed ones (0: none); ``max_episodes``
+    caps the fixed ones. ``overlay`` is a further profile (a name, path or dict; tests: ``tiny``).
+    ``executor`` runs the (spec, seed) tasks (:mod:`.executors`; default: one after another in this process).
+    """
+    from .executors import LocalExecutor
+
+    rows = rows or TABLE_I
+    tasks = matrix_tasks(data, out, specs_dir=specs_dir, profile=profile, seeds=seeds, rows=rows, device=device,
+                         max_steps=max_steps, max_episodes=max_episodes, max_episode_steps=max_episode_steps,
+                         fresh_episodes=fresh_episodes, overlay=overlay, progress=progress)
+    results = (executor or LocalExecutor()).map(tasks)
+    outcomes: dict[tuple[str, str, int], list[tuple[bool, bool, str, bool]]] = {}
+    steps: dict[str, set[int]] = {}
+    for res in results:
+        steps.setdefault(res.spec_name, set()).add(res.steps)
+        for setting, eps in res.outcomes.items():
+            outcomes[(res.spec_name, setting, res.seed)] = eps
     return [_table_row(r, [outcomes[(r.spec, r.setting, s)] for s in seeds], steps[r.spec]) for r in rows]
 
 
