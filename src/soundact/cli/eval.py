@@ -36,7 +36,10 @@ def add_parser(sub) -> None:
     p.add_argument("--episodes", type=int, help="only the first N scenarios of the setting")
     p.add_argument("--n-action-steps", type=int, help="steps executed per predicted chunk (default: the spec's)")
     p.add_argument("--image-size", type=int, help="render size (default: the policy's image size)")
-    p.add_argument("--video", help="save the first episode's wrist view as a GIF here")
+    p.add_argument("--video", metavar="FILE",
+                   help="save the first episode here: FILE.mp4 is the wrist view with the stereo track the policy "
+                        "heard and L/R level meters (needs PyAV: pip install av); FILE.gif, or no PyAV, a GIF "
+                        "without sound")
     p.add_argument("--out", help="folder for eval-<setting>.json reports")
     p.add_argument("--device", default="cpu")
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"],

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -60,6 +62,125 @@ def save_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> None:
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
+# -- episode video with its sound -----------------------------------------------------------------------------
+METER_FLOOR_DB = -60.0  # the bottom of the level meters (dBFS)
+VIDEO_MIN_HEIGHT = 256  # the wrist view is scaled up (nearest) to at least this, so the meters are readable
+
+
+def block_levels_db(block: np.ndarray) -> np.ndarray:
+    """RMS level of each channel of an audio block ``[C, n]`` in dBFS, floored at :data:`METER_FLOOR_DB`."""
+    rms = np.sqrt(np.mean(np.square(np.asarray(block, dtype=np.float64)), axis=-1))
+    return np.maximum(20 * np.log10(np.maximum(rms, 1e-12)), METER_FLOOR_DB)
+
+
+def draw_meters(frame: np.ndarray, levels_db: Sequence[float]) -> np.ndarray:
+    """The frame scaled up (nearest) with a panel of one vertical level bar per channel on its right
+    (L, R: green, yellow above -12 dBFS, red above -3), marked every 12 dB; even sizes, as H.264 needs."""
+    from PIL import Image, ImageDraw
+
+    h, w = frame.shape[:2]
+    k = max(1, -(-VIDEO_MIN_HEIGHT // h))
+    img = np.repeat(np.repeat(np.asarray(frame, dtype=np.uint8), k, axis=0), k, axis=1)
+    H, W = img.shape[:2]
+    bar, gap = max(8, H // 16), max(4, H // 48)
+    panel_w = len(levels_db) * (bar + gap) + gap
+    out_w, out_h = W + panel_w + (W + panel_w) % 2, H + H % 2
+    canvas = Image.new("RGB", (out_w, out_h), (16, 16, 16))
+    canvas.paste(Image.fromarray(img), (0, 0))
+    draw = ImageDraw.Draw(canvas)
+    top, bottom = 14, H - 4  # room for the channel letters above the bars
+    span = bottom - top
+    y_of = lambda db: bottom - span * (db - METER_FLOOR_DB) / -METER_FLOOR_DB  # noqa: E731
+    for i, db in enumerate(levels_db):
+        x0 = W + gap + i * (bar + gap)
+        draw.rectangle([x0, top, x0 + bar - 1, bottom], fill=(40, 40, 40))
+        for lo, hi, colour in ((METER_FLOOR_DB, -12.0, (40, 200, 60)), (-12.0, -3.0, (230, 200, 40)),
+                               (-3.0, 0.0, (230, 50, 40))):
+            if db > lo:
+                y_top = int(round(y_of(min(db, hi))))
+                draw.rectangle([x0, y_top, x0 + bar - 1, int(round(y_of(lo)))], fill=colour)
+        for mark in range(int(METER_FLOOR_DB) + 12, 0, 12):
+            y = int(round(y_of(mark)))
+            draw.line([x0, y, x0 + bar - 1, y], fill=(0, 0, 0))
+        draw.text((x0 + bar // 2 - 3, 1), "LR"[i] if len(levels_db) == 2 else str(i), fill=(230, 230, 230))
+    return np.asarray(canvas)
+
+
+def save_video(
+    frames: list[np.ndarray], path: str | Path, fps: float = 20, audio: list[np.ndarray] | None = None,
+    audio_rate: int | None = None,
+) -> Path:
+    """Save an episode: an mp4 (H.264 and the stereo track as AAC, level meters on the frames) when PyAV is
+    installed and ``path`` does not end in ``.gif``; else a GIF of the frames alone. Returns the file written
+    (``path``, or ``path`` with a ``.gif`` suffix where PyAV is missing).
+
+    ``audio``: one block ``[C, n]`` per frame, the sound that reached the microphones up to that frame (the
+    simulator's observation blocks), at ``audio_rate``.
+    """
+    path = Path(path)
+    if not frames:
+        raise ValueError(f"no frames to save in {path}")
+    if audio is not None and len(audio) != len(frames):
+        raise ValueError(f"{len(frames)} frames but {len(audio)} audio blocks: one block per frame")
+    try:
+        import av
+    except ImportError:
+        av = None
+    if path.suffix.lower() == ".gif" or av is None:
+        if av is None and path.suffix.lower() != ".gif":
+            path = path.with_suffix(".gif")
+            log.warning("PyAV is not installed (pip install av): the episode is saved as a GIF without sound, %s",
+                        path)
+        save_gif(frames, path, fps=int(round(fps)))
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")  # never a half-written video at path
+    try:
+        _write_mp4(av, frames, tmp, fps, audio, audio_rate)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _write_mp4(av, frames, path: Path, fps: float, audio, audio_rate) -> None:
+    from fractions import Fraction
+
+    levels = [block_levels_db(b) for b in audio] if audio is not None else None
+    first = draw_meters(frames[0], levels[0]) if levels else frames[0]
+    h, w = first.shape[:2]
+    with av.open(str(path), mode="w") as out:
+        codec = "libx264" if "libx264" in av.codecs_available else "mpeg4"
+        vs = out.add_stream(codec, rate=Fraction(fps).limit_denominator(1000))
+        vs.width, vs.height, vs.pix_fmt = w + w % 2, h + h % 2, "yuv420p"
+        if codec == "libx264":
+            vs.options = {"crf": "18"}
+        a_s = None
+        if audio is not None:
+            channels = int(np.asarray(audio[0]).shape[0])
+            a_s = out.add_stream("aac", rate=int(audio_rate))
+            a_s.layout = "stereo" if channels == 2 else "mono" if channels == 1 else f"{channels}c"
+        for i, frame in enumerate(frames):
+            img = draw_meters(frame, levels[i]) if levels else np.asarray(frame, dtype=np.uint8)
+            if img.shape[0] % 2 or img.shape[1] % 2:
+                img = np.pad(img, ((0, img.shape[0] % 2), (0, img.shape[1] % 2), (0, 0)))
+            for packet in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
+                out.mux(packet)
+        for packet in vs.encode():
+            out.mux(packet)
+        if a_s is not None:
+            track = np.clip(np.concatenate([np.asarray(b, dtype=np.float32) for b in audio], axis=1), -1.0, 1.0)
+            step = 1024  # AAC's frame size
+            for start in range(0, track.shape[1], step):
+                chunk = np.ascontiguousarray(track[:, start:start + step])
+                af = av.AudioFrame.from_ndarray(chunk, format="fltp", layout=a_s.layout.name)
+                af.sample_rate, af.pts = int(audio_rate), start
+                for packet in a_s.encode(af):
+                    out.mux(packet)
+            for packet in a_s.encode():
+                out.mux(packet)
+
+
 def evaluate(
     policy,
     setting: str,
@@ -74,13 +195,15 @@ def evaluate(
     max_episode_steps: int | None = None,
     scenarios: list | None = None,
 ) -> EvalReport:
-    """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode's wrist view (GIF).
+    """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode (:func:`save_video`:
+    an mp4 with the stereo track and level meters, or a GIF of the wrist view for a ``.gif`` path or without PyAV).
 
     ``max_episode_steps`` shortens the time limit (tests only: the paper's limit is the env's 280 steps).
     ``scenarios`` replaces the setting's fixed list (e.g. more episodes drawn like the training ones, for a
     tighter estimate than the paper's ten); the setting still names the report and configures the env.
     """
     from ..sim import RingOffEnv
+    from ..sim.env import CONTROL_RATE
     from ..sim.scenarios import scenario_set
     from ..sim.sounds import FS as SIM_AUDIO_RATE
 
@@ -100,7 +223,9 @@ def evaluate(
         for i, sc in enumerate(tqdm(scenarios, desc=f"eval {setting}", disable=not progress, unit="ep")):
             obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
             runner.reset()
+            # the video: each frame with the audio block the policy heard with it
             frames = [obs["image"]] if (video and i == 0) else None
+            sound = [obs["audio"]] if frames is not None else None
             steps, done = 0, False
             while not done:
                 obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
@@ -108,10 +233,12 @@ def evaluate(
                 done = terminated or truncated
                 if frames is not None:
                     frames.append(obs["image"])
+                    sound.append(obs["audio"])
             report.episodes.append(EpisodeOutcome(_scenario_label(sc), int(sc.seed), bool(info["success"]),
                                                   bool(info["precise_success"]), steps))
             if frames is not None:
-                save_gif(frames, Path(video))
+                written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
+                log.info("episode video: %s", written)
     finally:
         env.close()
     return report
