@@ -233,3 +233,14 @@ def test_tensorboard_events_beside_the_csv(dataset, tmp_path):
     assert not (tmp_path / "off").exists()
     train(tiny_spec("audio_only"), dataset, tmp_path / "off", max_steps=1, progress=False, tensorboard=False)
     assert not (tmp_path / "off" / "tensorboard").exists()
+    # the command line: on when installed, --no-tensorboard switches it off
+    from soundact.cli import main
+    from soundact.specs import dump_spec
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(dump_spec(tiny_spec("audio_only")))
+    for flag, expected in (([], True), (["--no-tensorboard"], False)):
+        out = tmp_path / f"cli{len(flag)}"
+        assert main(["train", str(spec), "--data", str(dataset), "--out", str(out), "--max-steps", "1",
+                     "--no-progress", *flag]) == 0
+        assert (out / "tensorboard").is_dir() == expected and (out / "loss.png").is_file()

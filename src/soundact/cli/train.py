@@ -16,7 +16,8 @@ def run(args) -> int:
     out = Path(args.out or Path("runs") / spec.name)
     try:
         result = train(spec, args.data, out, device=args.device, max_steps=args.max_steps,
-                       num_workers=args.workers, progress=not args.no_progress, overwrite=args.overwrite)
+                       num_workers=args.workers, progress=not args.no_progress, overwrite=args.overwrite,
+                       tensorboard=False if args.no_tensorboard else None)
     except DatasetError as exc:
         raise CliError(str(exc)) from None
     print(f"trained {spec.name}: {result.steps} steps, final loss {result.final_loss:.4f}, "
@@ -61,4 +62,6 @@ def add_parser(sub) -> None:
     p.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: cuda if available)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-tensorboard", action="store_true",
+                   help="no TensorBoard events (by default written to RUN/tensorboard when tensorboard is installed)")
     p.set_defaults(func=run)
