@@ -244,3 +244,20 @@ def test_tensorboard_events_beside_the_csv(dataset, tmp_path):
         assert main(["train", str(spec), "--data", str(dataset), "--out", str(out), "--max-steps", "1",
                      "--no-progress", *flag]) == 0
         assert (out / "tensorboard").is_dir() == expected and (out / "loss.png").is_file()
+
+
+def test_a_run_from_before_validation_and_full_random_states_resumes(dataset, tmp_path):
+    """A train_state.pt written by the earlier trainer: no val_episodes in its spec or state, only torch's
+    random state. It resumes (on every episode, as it started) instead of being refused as another spec."""
+    run = tmp_path / "run"
+    train(tiny_spec("audio_only"), dataset, run, max_steps=2, progress=False, tensorboard=False)
+    state = load_train_state(run / "train_state.pt")
+    old_spec = "".join(line for line in state["spec"].splitlines(keepends=True) if "  val_" not in line)
+    assert old_spec != state["spec"]
+    state.update(spec=old_spec, rng={"torch": state["rng"]["torch"]})
+    del state["val_episodes"]
+    torch.save(state, run / "train_state.pt")
+    result = train(tiny_spec("audio_only"), dataset, run, max_steps=4, progress=False, tensorboard=False)
+    assert result.steps == 4 and load_train_state(run / "train_state.pt")["val_episodes"] == []
+    with pytest.raises(ValueError, match="different spec"):  # a real difference is still refused
+        train(tiny_spec("audio_only", lr=5e-4), dataset, run, max_steps=5, progress=False)
