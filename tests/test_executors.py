@@ -86,3 +86,11 @@ def test_ray_missing_is_a_clear_error(monkeypatch, sim_data, tmp_path):
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(ExecutorError, match=r"needs Ray, which is not installed: pip install \"soundact\[ray\]\""):
         run_matrix(sim_data, tmp_path, executor=RayExecutor(), **matrix_kwargs())
+
+
+def test_ablate_claims_runs_the_claims_suite(capsys):
+    # the entry point runs pytest -m claims on tests/claims (here only collecting, so it stays fast)
+    from soundact.cli import main
+
+    assert main(["ablate", "--claims", "--", "--collect-only", "-q"]) == 0
+    assert "-m claims" in capsys.readouterr().out
