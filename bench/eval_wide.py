@@ -10,20 +10,11 @@ never used (from 100000 on) and prints SR / PSR with a 95 % Wilson interval, per
 from __future__ import annotations
 
 import argparse
-import math
 
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
+from soundact.experiments.stats import wilson
 from soundact.sim.scenarios import sample_training_scenario
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return float("nan"), float("nan")
-    p = k / n
-    mid = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, mid - half), min(1.0, mid + half)
 
 
 def main() -> None:

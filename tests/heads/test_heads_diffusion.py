@@ -289,3 +289,20 @@ def test_the_plan_uses_the_film_weights():
     after_fast, after_ref = head.sample(cond, _gen(0)), head.sample(cond, _gen(0), reference=True)
     assert (after_fast - before).abs().max() > 1e-3
     torch.testing.assert_close(after_fast, after_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_on_a_cpu_the_denoising_loop_runs_in_fp32_under_autocast():
+    """bf16 is slower than fp32 for batch-1 denoising on a CPU (see _fp32_on_cpu), so under CPU autocast the
+    planned loop runs in fp32: exactly the fp32 reference, whatever precision the conditioning came in."""
+    head = _head()
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    cond = torch.randn(2, 5)
+    ref = head.sample(cond, _gen(0), reference=True)
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        fast = head.sample(cond.bfloat16(), _gen(0))
+        plain_autocast = head.sample(cond, _gen(0), reference=True)
+    torch.testing.assert_close(fast, head.sample(cond.bfloat16().float(), _gen(0), reference=True),
+                               rtol=1e-5, atol=1e-5)
+    assert (plain_autocast - ref).abs().max() > 0  # the reference path does follow autocast: the test can tell

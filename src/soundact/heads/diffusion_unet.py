@@ -16,6 +16,7 @@ UNet's weights. Their math runs in float32 outside autocast (the UNet itself may
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Literal
 
 import torch
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 from pydantic import Field, PositiveInt, field_validator, model_validator
 
-from ..specs import ComponentParams
+from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
 from .unet1d import ConditionalUnet1D
 
@@ -38,15 +39,17 @@ class DiffusionUnetParams(ComponentParams):
     down_dims: list[int] = Field(
         default_factory=lambda: [256, 512, 1024],
         min_length=1,
+        max_length=8,  # the time axis halves between levels: 8 levels already need a horizon of 128
         description="UNet channel widths per level, input side first; the time axis halves between levels",
     )
-    kernel_size: PositiveInt = Field(5, description="temporal kernel of every conv block (odd)")
+    kernel_size: PositiveInt = Field(5, le=255, description="temporal kernel of every conv block (odd)")
     n_groups: PositiveInt = Field(8, description="GroupNorm groups; must divide every entry of down_dims")
-    step_embed_dim: PositiveInt = Field(128, description="width of the sinusoidal diffusion-step embedding (even)")
+    step_embed_dim: PositiveInt = Field(128, le=MAX_WIDTH,
+                                        description="width of the sinusoidal diffusion-step embedding (even)")
     scheduler: Literal["ddim", "ddpm", "dpm_solver"] = Field(
         "ddim", description="diffusers sampler used at inference: DDIM, DDPM (ancestral) or DPM-Solver++ (multistep)"
     )
-    num_train_timesteps: PositiveInt = Field(50, description="diffusion steps of the training noise schedule")
+    num_train_timesteps: PositiveInt = Field(50, le=10000, description="diffusion steps of the training noise schedule")
     num_inference_steps: PositiveInt = Field(16, description="denoising steps when sampling (<= num_train_timesteps)")
     beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear"] = Field(
         "squaredcos_cap_v2", description="noise schedule; squaredcos_cap_v2 is the cosine schedule of Diffusion Policy"
@@ -61,8 +64,8 @@ class DiffusionUnetParams(ComponentParams):
     @field_validator("down_dims")
     @classmethod
     def _positive_dims(cls, v: list[int]) -> list[int]:
-        if any(d < 1 for d in v):
-            raise ValueError("down_dims entries must be positive channel counts")
+        if any(not 1 <= d <= MAX_WIDTH for d in v):
+            raise ValueError(f"down_dims entries must be positive channel counts, at most {MAX_WIDTH}, got {v}")
         return v
 
     @field_validator("kernel_size")
@@ -155,6 +158,19 @@ class DiffusionUnetHead(ActionHead):
         sched.set_timesteps(num_inference_steps or self.params.num_inference_steps, device=device)
         return sched
 
+    # -- inference precision ---------------------------------------------------------------------------
+    @staticmethod
+    def _fp32_on_cpu(device: torch.device) -> bool:
+        """Whether the denoising loop leaves a caller's CPU autocast for fp32.
+
+        At batch 1 the loop is ~50 small convolutions over 16-step sequences per denoising step: bound by reading
+        weights and by per-call overhead, not by arithmetic. On a CPU, bf16 loses there even with AMX (measured on a
+        2-core Xeon: the paper-size head 420 ms in fp32 against 524 ms with a bf16 copy of the weights and 610 ms
+        under plain autocast; the CPU profile's head 52 ms against 103 ms), while the encoders, which are compute
+        bound, gain from bf16. So on a CPU the encoders follow the caller's precision and this loop runs in fp32.
+        """
+        return device.type == "cpu" and torch.is_autocast_enabled("cpu")
+
     # -- checks ----------------------------------------------------------------------------------------
     def _check_cond(self, cond: torch.Tensor) -> None:
         if cond.ndim != 2 or cond.shape[1] != self.cond_dim:
@@ -200,12 +216,19 @@ class DiffusionUnetHead(ActionHead):
         device = cond.device
         sched = self.make_sampler(num_inference_steps, device=device)
         x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
-        # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
-        plan = None if reference else self.unet.plan(sched.timesteps.to(device), cond)
-        for i, t in enumerate(sched.timesteps):
-            if plan is None:
+        if reference:
+            for t in sched.timesteps:
                 out = self.unet(x, t, cond).float()
-            else:
+                with torch.autocast(device_type=device.type, enabled=False):
+                    x = sched.step(out, t, x, generator=generator).prev_sample.float()
+            return x
+        fp32 = self._fp32_on_cpu(device)
+        ctx = torch.autocast(device_type="cpu", enabled=False) if fp32 else contextlib.nullcontext()
+        with ctx:
+            # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
+            plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
+        for i, t in enumerate(sched.timesteps):
+            with ctx:
                 out = self.unet(x, None, film_plan=plan[i]).float()
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()

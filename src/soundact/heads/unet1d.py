@@ -178,7 +178,11 @@ class ConditionalUnet1D(nn.Module):
         of the projections, ~17 % of the paper-size UNet's weights, disappears from the denoising loop.
         """
         batch = 1 if cond is None else cond.shape[0]
-        step_act = F.mish(self.step_encoder(steps.reshape(-1)))  # [S, step_dim]
+        embed, layers = self.step_encoder[0], self.step_encoder[1:]
+        emb = embed(steps.reshape(-1))  # float32 always
+        if not torch.is_autocast_enabled(emb.device.type):
+            emb = emb.to(layers[0].weight.dtype)  # outside autocast, the dtype the module was cast to
+        step_act = F.mish(layers(emb))  # [S, step_dim]
         cond_act = F.mish(cond.to(step_act.dtype)) if self.cond_dim else None
         n_step = step_act.shape[1]
         per_block = []

@@ -1,0 +1,79 @@
+"""Which denoising schedules keep a trained policy's success: SR on fresh episodes and head time per chunk.
+
+The head's sampler is swapped on the loaded checkpoint (the UNet is the same: every diffusers sampler here runs
+the model trained with the DDPM forward process), then each variant runs the same N fresh in-distribution
+episodes as bench/eval_wide.py. Prints a markdown table (with 95 % Wilson intervals) and writes it to --out.
+
+    python bench/sampler_steps.py runs/demo/policy --episodes 40 --out bench/sampler_steps.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from pathlib import Path
+
+import torch
+
+from soundact.checkpoint import load_policy
+from soundact.experiments.evaluate import evaluate
+from soundact.experiments.stats import wilson
+from soundact.heads.diffusion_unet import _SAMPLERS
+from soundact.precision import inference_precision
+from soundact.sim.scenarios import sample_training_scenario
+
+VARIANTS = [("ddim", 16), ("ddim", 8), ("dpm_solver", 8), ("dpm_solver", 4)]
+
+
+def with_sampler(policy, scheduler: str, steps: int):
+    p = copy.deepcopy(policy)
+    head = p.head
+    head.params = head.params.model_copy(update={"scheduler": scheduler, "num_inference_steps": steps})
+    head._sampler_cls = _SAMPLERS[scheduler]
+    head._sampler_config = head._scheduler_kwargs(scheduler)
+    return p
+
+
+def head_ms(policy, repeats: int = 9) -> float:
+    cond = torch.randn(1, policy.head.cond_dim)
+    choice = inference_precision(policy.spec.training.precision, "cpu")
+    ts = []
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=choice.bf16):
+        policy.head.sample(cond)
+        for _ in range(repeats):
+            t = time.perf_counter()
+            policy.head.sample(cond)
+            ts.append(time.perf_counter() - t)
+    return 1e3 * sorted(ts)[repeats // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint")
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--first-seed", type=int, default=100_000)
+    ap.add_argument("--out", default="bench/sampler_steps.md")
+    a = ap.parse_args()
+    base = load_policy(a.checkpoint).eval()
+    scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
+    rows = ["| sampler | steps | head ms / chunk | SR | 95 % interval | PSR |", "| --- | ---: | ---: | ---: | --- | ---: |"]
+    for scheduler, steps in VARIANTS:
+        policy = with_sampler(base, scheduler, steps)
+        ms = head_ms(policy)
+        report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
+        n = len(report.episodes)
+        k = sum(e.success for e in report.episodes)
+        kp = sum(e.precise_success for e in report.episodes)
+        lo, hi = wilson(k, n)
+        rows.append(f"| {scheduler} | {steps} | {ms:.1f} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} | {kp / n:.2f} |")
+        print(rows[-1], flush=True)
+    text = (f"# Sampler steps against success\n\nWritten by `python bench/sampler_steps.py {a.checkpoint} --episodes "
+            f"{a.episodes}`: {a.episodes} fresh in-distribution episodes (seeds from {a.first_seed}), the same for "
+            f"every row; head time at batch 1, median of 9.\n\n" + "\n".join(rows) + "\n")
+    Path(a.out).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""soundact bench's pieces that can be checked without timing anything: the LeRobot probe's refusals, the config
+it is handed, the floors' arithmetic."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import soundact.benchmark.report as report
+from soundact.benchmark.floors import median
+from soundact.benchmark.policy_bench import PartTiming
+from soundact.specs import resolve_spec
+
+PROBE = Path(report.__file__).with_name("lerobot_probe.py")
+
+
+def _probe(config) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(PROBE), "--config", config], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("config, fragment", [
+    ('{"nope": 1}', "nope"),
+    ('{"horizon": "x"}', "horizon"),
+    ("not json", "JSON"),
+])
+def test_the_probe_refuses_a_bad_config(config, fragment):
+    out = _probe(config)
+    assert out.returncode == 2, out.stderr
+    assert fragment.lower() in out.stderr.lower()
+
+
+def test_the_probe_says_when_lerobot_is_missing():
+    pytest.importorskip("torch")
+    try:
+        import lerobot  # noqa: F401
+        pytest.skip("lerobot is installed in this interpreter")
+    except ImportError:
+        pass
+    out = _probe("{}")
+    assert out.returncode == 3
+    assert "lerobot" in out.stderr.lower()
+
+
+def test_the_lerobot_config_mirrors_the_equivalent_spec():
+    spec = resolve_spec(report.LEROBOT_EQUIVALENT, "equivalent")
+    cfg = report.lerobot_config(spec, repeats=3, train_batch=64)
+    assert cfg["image_size"] == 212 and cfg["down_dims"] == [256, 512, 1024]
+    assert cfg["state_dim"] == cfg["action_dim"] == 7
+    assert cfg["num_inference_steps"] == spec.head.params["num_inference_steps"] == 16
+    json.dumps(cfg)  # it crosses a process boundary as JSON
+
+
+def test_floor_ratio_and_median():
+    part = PartTiming("head", ms=30.0, gflop=1.0, weight_mb=100.0, floor_ms=10.0)
+    assert part.ratio == pytest.approx(3.0)
+    assert median([3.0, 1.0, 2.0]) == 2.0 and median([4.0, 1.0, 2.0, 3.0]) == 2.5
