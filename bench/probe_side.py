@@ -12,8 +12,8 @@ episodes (e.g. from the images) instead of reading the sound.
 from __future__ import annotations
 
 import torch
-from probe_config import probe_parser, train_probe  # bench/ is the script's folder, so on sys.path
 
+from probe_config import probe_parser, train_probe  # bench/ is the script's folder, so on sys.path
 from soundact.data.store import EpisodeStore
 from soundact.data.windows import ObservationWindows
 

@@ -11,7 +11,6 @@ from soundact.train.trainer import train  # noqa: E402
 
 data, run = sys.argv[1], Path(sys.argv[2])
 result = train(tiny_spec("audio_only"), data, run, max_steps=3, progress=False, device="cpu")
-import torch  # noqa: E402
 
 policy_sum = sum(float(p.double().sum()) for p in result.policy.parameters())
 (run / f"rank{os.environ['RANK']}.txt").write_text(f"{result.steps} {policy_sum:.10e}")

@@ -9,8 +9,19 @@ import yaml
 from pydantic import Field
 
 from helpers import SPECS, synthetic_store, tiny_spec
-from soundact.specs import (BUILTIN_SPECS, ComponentParams, PolicySpec, SpecError, apply_profile, dump_spec,
-                            load_spec, parse_assignment, read_yaml, resolve_spec, same_spec)
+from soundact.specs import (
+    BUILTIN_SPECS,
+    ComponentParams,
+    PolicySpec,
+    SpecError,
+    apply_profile,
+    dump_spec,
+    load_spec,
+    parse_assignment,
+    read_yaml,
+    resolve_spec,
+    same_spec,
+)
 
 RESOLVED = Path(__file__).resolve().parent / "data" / "resolved"
 # expected file suffix -> the overlays that make it

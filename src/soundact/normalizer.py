@@ -11,7 +11,8 @@ stretched: it is shifted so that its constant value maps to 0, with scale 1 (as 
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ class Normalizer(nn.Module):
         self.register_buffer("fitted", torch.tensor(False))
 
     @classmethod
-    def from_specs(cls, observation: Any, action: Any) -> "Normalizer":
+    def from_specs(cls, observation: Any, action: Any) -> Normalizer:
         """For a policy: ``state`` of ``observation.state_dim`` and ``action`` of ``action.dim`` dims."""
         return cls({"state": observation.state_dim, "action": action.dim})
 
@@ -55,7 +56,7 @@ class Normalizer(nn.Module):
         return bool(self.fitted.item())
 
     # -------------------------------------------------------------------------------------------
-    def fit(self, data: Any) -> "Normalizer":
+    def fit(self, data: Any) -> Normalizer:
         """Fit the ranges on ``data``: a mapping key -> array [..., D], an ``EpisodeStore`` (its data/state and
         data/action) or anything with ``lowdim_arrays()`` (an ``ObservationWindows`` dataset). Every key of
         the normaliser must be present."""

@@ -17,8 +17,9 @@ import difflib
 import importlib
 import importlib.metadata as metadata
 import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from pydantic import BaseModel
 

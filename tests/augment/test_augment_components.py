@@ -96,7 +96,8 @@ def test_background_params_have_no_mode():
         get_component("augmentation", "background_noise").Params(mode="complementary")
 
 
-@pytest.mark.parametrize("name,shape", [("random_crop", (2, 2, 3, 16, 16)), ("color_jitter", (2, 2, 3, 16, 16)), ("spatial_noise", (2, 2, 800)), ("background_noise", (2, 2, 800))])
+@pytest.mark.parametrize("name,shape", [("random_crop", (2, 2, 3, 16, 16)), ("color_jitter", (2, 2, 3, 16, 16)),
+                                        ("spatial_noise", (2, 2, 800)), ("background_noise", (2, 2, 800))])
 def test_forward_through_the_interface(name, shape):
     cls = get_component("augmentation", name)
     aug = cls(cls.Params(), sample_rate=16000, image_size=16)

@@ -289,7 +289,7 @@ def test_default_params_work_end_to_end_with_synthesised_noise():
 
 @pytest.mark.parametrize("channels", [1, 3])
 def test_spatial_refuses_non_stereo_input(channels):
-    with pytest.raises(ValueError, match=r"stereo waveforms \[B, 2, S\].*got %d channel" % channels):
+    with pytest.raises(ValueError, match=rf"stereo waveforms \[B, 2, S\].*got {channels} channel"):
         spatial()(torch.zeros(2, channels, 10))
 
 

@@ -49,7 +49,7 @@ def test_every_stream_is_read_at_the_same_corrected_time():
     first_ready = steps[0][0]
     assert first_ready * DT >= 0.2  # nothing before the slowest stream has caught up
     heard = []
-    for k, now, t_ref, obs in steps:
+    for _k, now, t_ref, obs in steps:
         assert t_ref == pytest.approx(now - 0.2)
         j = int(obs["image"][0, 0, 0])
         assert j == int(np.floor(t_ref / DT + 1e-9))  # the latest frame whose event time is <= t_ref

@@ -106,7 +106,7 @@ def _boundary_ratio(interpolate: bool, reverb: bool) -> float:
                        interpolate=interpolate, table=(scene.TABLE_X, scene.TABLE_Y))
     tip = TIP.copy()
     blocks = [r.start(tip)]
-    for k in range(28):  # 0 -> 0.70 m across, past the clock, at 0.5 m/s
+    for _ in range(28):  # 0 -> 0.70 m across, past the clock, at 0.5 m/s
         tip = tip + [0.0, 0.025, 0.0]
         blocks.append(r.step(tip))
     x = np.concatenate(blocks, axis=1).astype(np.float64)

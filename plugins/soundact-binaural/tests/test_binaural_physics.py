@@ -92,7 +92,10 @@ def test_ipd_is_the_phase_of_the_delay(build):
     k, d, n_fft = 32, 2, 512
     enc = build(BinauralCuesEncoder, stft={"n_fft": n_fft, "win_length": 400, "hop_length": 160})
     t = torch.arange(RATE, dtype=torch.float32)
-    tone = lambda shift: torch.sin(2 * math.pi * k / n_fft * (t - shift))
+
+    def tone(shift):
+        return torch.sin(2 * math.pi * k / n_fft * (t - shift))
+
     audio = torch.stack([tone(0), tone(d)]).unsqueeze(0)
     image = enc.spectrogram(audio)
     cos, sin = image[0, 2, k, 5:-5], image[0, 3, k, 5:-5]  # away from the padded edges

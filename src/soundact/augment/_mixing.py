@@ -80,7 +80,7 @@ class NoiseMixParams(ComponentParams):
         return data
 
     @model_validator(mode="after")
-    def _range_is_valid(self) -> "NoiseMixParams":
+    def _range_is_valid(self) -> NoiseMixParams:
         lo, hi = self.level_range
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f"level_range must be finite, got [{lo}, {hi}]")

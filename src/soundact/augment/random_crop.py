@@ -33,7 +33,7 @@ def crop_and_resize(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, ch: 
     """
     h, w = x.shape[-2:]
     tops, lefts = top.tolist(), left.tolist()
-    crops = torch.stack([img[:, t : t + ch, l : l + cw] for img, t, l in zip(x, tops, lefts)])
+    crops = torch.stack([img[:, t : t + ch, lf : lf + cw] for img, t, lf in zip(x, tops, lefts)])
     return F.interpolate(crops, size=(h, w), mode="bilinear", align_corners=False)
 
 

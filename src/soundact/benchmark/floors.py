@@ -41,7 +41,7 @@ def gemm_gflops(dtype: torch.dtype, repeats: int = 5, budget_s: float = 2.0) -> 
     while True:
         a = torch.randn(n, n, dtype=dtype)
         b = torch.randn(n, n, dtype=dtype)
-        t = median(timed(lambda: a @ b, repeats=3, warmup=1))
+        t = median(timed(lambda: a @ b, repeats=3, warmup=1))  # noqa: B023 (called within this iteration)
         if n >= 2048 or t * 8 * repeats > budget_s:  # the next size would take too long: measure at this one
             break
         n *= 2

@@ -130,7 +130,7 @@ class EpisodeStore:
         action_dim: int | None = None,
         audio_channels: int | None = None,
         overwrite: bool = False,
-    ) -> "EpisodeStore":
+    ) -> EpisodeStore:
         """Create an empty store at ``path``.
 
         ``meta`` must give ``control_rate`` (Hz) and ``audio_rate`` (Hz); see the format doc for the rest.
@@ -173,7 +173,7 @@ class EpisodeStore:
         return cls(p, group, "a")
 
     @classmethod
-    def open(cls, path: str | Path, mode: str = "r") -> "EpisodeStore":
+    def open(cls, path: str | Path, mode: str = "r") -> EpisodeStore:
         """Open an existing store; ``mode="r"`` to read, ``"a"`` to append as well."""
         p = Path(path)
         if mode not in ("r", "a"):
@@ -232,7 +232,7 @@ class EpisodeStore:
         self._audio_ends = audio_ends
         self._info = [dict(x) for x in info[:n_ep]]
 
-        data = g["data"] if "data" in g else None
+        data = g.get("data")
         names = list(STEP_ARRAYS) + [AUDIO_ARRAY]
         present = [n for n in names if data is not None and n in data]
         self._arrays: dict[str, Any] = {}
@@ -679,7 +679,7 @@ class _Shapes:
         return None not in (self.image_shape, self.state_dim, self.action_dim, self.audio_channels)
 
     @classmethod
-    def from_args(cls, p: Path, meta: dict, image_shape, state_dim, action_dim, audio_channels) -> "_Shapes":
+    def from_args(cls, p: Path, meta: dict, image_shape, state_dim, action_dim, audio_channels) -> _Shapes:
         def pos_int(v: Any, what: str) -> int:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise DatasetError(f"{p}: {what} must be a positive int, got {v!r}")

@@ -27,8 +27,9 @@ with silence up to ``audio_max_gap`` and an error beyond.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 
@@ -282,7 +283,6 @@ def synchronize(
         "gripper": _check_gaps("gripper", tg, t0, hi, gaps["gripper"]),
     }
     steps = grid[:-1]
-    n = steps.size
 
     # images
     tol = 1e-9  # a frame stamped exactly at t_k counts as at or before it despite rounding

@@ -12,8 +12,8 @@ import contextlib
 import contextvars
 import logging
 import zipfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import torch
 from torch import nn

@@ -10,9 +10,9 @@ consistent with ``>=`` (and with equality) but shows neither, so it is not calle
 from __future__ import annotations
 
 import csv
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from .stats import wilson
 

@@ -9,19 +9,18 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from ..precision import inference_precision
 from ..runtime.runner import PolicyRunner
+from ..settings import SETTINGS  # noqa: F401  (re-exported: callers import it from here)
 
 log = logging.getLogger(__name__)
-
-from ..settings import SETTINGS  # noqa: F401  (re-exported: callers import it from here)
 
 
 @dataclass

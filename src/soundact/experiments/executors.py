@@ -16,7 +16,8 @@ must be installed on every node (``pip install "soundact[ray]"``).
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Iterable
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 from ..errors import SoundactError
 
@@ -32,7 +33,7 @@ class ExecutorError(SoundactError, RuntimeError):
     """An executor that cannot run here (e.g. Ray not installed) or a task that failed on it."""
 
 
-def _run_with_threads(task: "MatrixTask", threads: int | None) -> "TaskResult":
+def _run_with_threads(task: MatrixTask, threads: int | None) -> TaskResult:
     import torch
 
     from .ablate import run_task
@@ -52,7 +53,7 @@ class LocalExecutor:
             raise ExecutorError(f"local executor: threads must be an int >= 1 or None, got {threads!r}")
         self.threads = threads
 
-    def map(self, tasks: Iterable["MatrixTask"]) -> list["TaskResult"]:
+    def map(self, tasks: Iterable[MatrixTask]) -> list[TaskResult]:
         import torch
 
         before = torch.get_num_threads()
@@ -62,7 +63,7 @@ class LocalExecutor:
             torch.set_num_threads(before)
 
 
-def _ray_task(task: "MatrixTask", threads: int) -> "TaskResult":
+def _ray_task(task: MatrixTask, threads: int) -> TaskResult:
     # runs in a Ray worker: a fresh process whose torch thread count is its own
     return _run_with_threads(task, threads)
 
@@ -95,7 +96,7 @@ class RayExecutor:
             ) from e
         return ray
 
-    def map(self, tasks: Iterable["MatrixTask"]) -> list["TaskResult"]:
+    def map(self, tasks: Iterable[MatrixTask]) -> list[TaskResult]:
         from .ablate import run_task, task_is_done
 
         tasks = list(tasks)

@@ -11,8 +11,16 @@ See ``docs/robot.md``.
 """
 
 from .arm import Arm, ArmState, FakeArm, SafeArm
-from .errors import (ArmError, AudioDeviceError, CameraError, CameraTimeoutError, DeviceError, RigError, RobotError,
-                     WorkspaceError)
+from .errors import (
+    ArmError,
+    AudioDeviceError,
+    CameraError,
+    CameraTimeoutError,
+    DeviceError,
+    RigError,
+    RobotError,
+    WorkspaceError,
+)
 from .rig import load_rig, parse_rig
 
 __all__ = ["Arm", "ArmError", "ArmState", "AudioDeviceError", "CameraError", "CameraTimeoutError", "DeviceError",

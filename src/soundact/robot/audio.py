@@ -21,14 +21,15 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from .drift import StampedStream, fractional_read, readable
-from .errors import AudioDeviceError, RigError
+from .errors import RigError
 
 log = logging.getLogger(__name__)
 
@@ -149,9 +150,9 @@ class FakeAudioBackend:
     def check_input_settings(self, device, channels, samplerate) -> None:
         d = self.devices[device]
         if channels > d.max_input_channels:
-            raise FakePortAudioError(f"Invalid number of channels [PaErrorCode -9998]")
+            raise FakePortAudioError("Invalid number of channels [PaErrorCode -9998]")
         if int(samplerate) not in d.samplerates:
-            raise FakePortAudioError(f"Invalid sample rate [PaErrorCode -9997]")
+            raise FakePortAudioError("Invalid sample rate [PaErrorCode -9997]")
 
     def InputStream(self, *, device, channels, samplerate, blocksize, callback, **_):  # noqa: N802
         self.check_input_settings(device, channels, samplerate)

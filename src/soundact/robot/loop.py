@@ -16,10 +16,9 @@ info, when it synchronises (at least two control steps of every stream), else di
 from __future__ import annotations
 
 import logging
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

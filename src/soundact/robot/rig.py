@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 import yaml
@@ -37,7 +37,7 @@ class InterfaceAudio(_Strict):
     """Two inputs of one multichannel interface (one clock): e.g. two condenser mics into a UMC404HD."""
 
     kind: Literal["interface"] = "interface"
-    device: Union[int, str] = Field(description="device index or (part of) its name")
+    device: int | str = Field(description="device index or (part of) its name")
     channels: tuple[int, int] = Field((1, 2), description="the interface's inputs (1-based) for left and right")
     sample_rate: int = Field(48000, ge=8000)
     block_size: int = Field(480, ge=16, description="frames per callback")
@@ -51,7 +51,7 @@ class InterfaceAudio(_Strict):
 
 
 class Mic(_Strict):
-    device: Union[int, str]
+    device: int | str
     channel: int = Field(1, ge=1, description="input (1-based) of this device")
     offset_s: float = Field(0.0, description="extra lag of this mic's stamps (s), measured with the clap test")
 
@@ -69,7 +69,7 @@ class TwoMicsAudio(_Strict):
 
 class CameraConfig(_Strict):
     kind: Literal["opencv", "realsense"]
-    device: Union[int, str] = Field(0, description="OpenCV index or path; RealSense serial number ('' = the only one)")
+    device: int | str = Field(0, description="OpenCV index or path; RealSense serial number ('' = the only one)")
     width: int = Field(640, ge=16)
     height: int = Field(480, ge=16)
     fps: int = Field(30, ge=1)
@@ -126,7 +126,7 @@ class SimSection(_Strict):
 class RealRig(_Strict):
     kind: Literal["real"] = "real"
     name: str = "rig"
-    audio: Annotated[Union[InterfaceAudio, TwoMicsAudio], Field(discriminator="kind")]
+    audio: Annotated[InterfaceAudio | TwoMicsAudio, Field(discriminator="kind")]
     camera: CameraConfig
     arm: ArmConfig
     sync: _SyncModel = Field(default_factory=_SyncModel)
@@ -145,7 +145,7 @@ class SimRig(_Strict):
     limits: Limits = Field(default_factory=lambda: Limits(max_speed=None, max_axis_speed=0.5, max_rotation_speed=None))
 
 
-Rig = Union[RealRig, SimRig]
+Rig = RealRig | SimRig
 
 
 def _check_sync(rig, where: str) -> None:

@@ -55,7 +55,7 @@ class Room:
         object.__setattr__(self, "absorption", a)
 
     @classmethod
-    def around_table(cls, size=(6.0, 5.0, 3.0), absorption: float = 0.35, table_height: float = 0.76) -> "Room":
+    def around_table(cls, size=(6.0, 5.0, 3.0), absorption: float = 0.35, table_height: float = 0.76) -> Room:
         """The table stands 1 m from the back wall (behind the robot), centred across the room."""
         size = tuple(float(v) for v in size)
         return cls(size=size, table_origin=(1.0, size[1] / 2 if len(size) > 1 else 0.0, table_height), absorption=absorption)

@@ -79,8 +79,8 @@ def table(rows: list[dict], steps: int) -> str:
     ]
     for r in rows:
         lines.append(
-            f"| {r['label']} | {r['steps_per_s']:.0f} | {r['min']:.0f}-{r['max']:.0f} | {r['steps_per_s'] / CONTROL_RATE:.1f} | {r['reset_ms']:.0f} | "
-            f"{r['episode_steps_per_s']:.0f} |"
+            f"| {r['label']} | {r['steps_per_s']:.0f} | {r['min']:.0f}-{r['max']:.0f} | "
+            f"{r['steps_per_s'] / CONTROL_RATE:.1f} | {r['reset_ms']:.0f} | {r['episode_steps_per_s']:.0f} |"
         )
     return "\n".join(lines)
 
@@ -91,7 +91,8 @@ def write_report(rows: list[dict], steps: int, out_md: Path, out_png: Path | Non
     head = (
         "# Simulator speed\n\n"
         "Written by `soundact sim bench`. Each row runs "
-        f"{steps} steps ({rows[0]['repeats']} repeats, round-robin over the rows, median reported) of the same back-and-forth sweep (every step moves the arm, so the audio geometry changes "
+        f"{steps} steps ({rows[0]['repeats']} repeats, round-robin over the rows, median reported) "
+        "of the same back-and-forth sweep (every step moves the arm, so the audio geometry changes "
         "every block); reset is timed separately and averaged. All rows ran one after another in one process, so "
         "compare them with each other, not with other machines.\n\n"
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores visible, Python {platform.python_version()}, "

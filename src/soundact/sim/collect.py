@@ -9,8 +9,8 @@ keeps the earlier episodes readable if the process dies mid-append.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

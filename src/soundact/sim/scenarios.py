@@ -14,10 +14,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..settings import SETTINGS
 from . import scene
 from .sounds import DISTRACTOR_KINDS
 
-from ..settings import SETTINGS
 SIDES = ("left", "right")
 
 # The paper: the clock is uniformly placed in a 40 cm x 20 cm region on the left or the right, outside the camera's
@@ -70,7 +70,7 @@ class Scenario:
     def clock_side(self) -> str:
         return "left" if self.clock_xy[1] > 0 else "right"
 
-    def validate(self) -> "Scenario":
+    def validate(self) -> Scenario:
         """Raise ValueError naming the field that is wrong; return self when all is well."""
         where = f"scenario {self.name or self.seed!r}"
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:

@@ -122,7 +122,7 @@ class Obstacles:
     part: list[str]  # e.g. "body", "tag", "bell"
 
     @classmethod
-    def build(cls, clock_xy, decoy_xy=None, clutter=()) -> "Obstacles":
+    def build(cls, clock_xy, decoy_xy=None, clutter=()) -> Obstacles:
         rows: list[tuple] = []
         for owner, xy in ((CLOCK, clock_xy), (DECOY, decoy_xy)):
             if xy is None:
@@ -195,7 +195,7 @@ def move_tip(tip: np.ndarray, delta: np.ndarray, obstacles: Obstacles, substeps:
     return p, pushed
 
 
-# -- the MuJoCo model (coarse tessellation, no textures, no shadows, one light: see bench/sim_speed.md) ------------------------------------------------------------------------------------------------
+# -- the MuJoCo model (coarse tessellation, no textures, no shadows, one light: see bench/sim_speed.md) ---------------
 def _clock_geoms(prefix: str) -> str:
     hx, hy, hz = CLOCK_HALF
     t = TAG_HALF

@@ -22,17 +22,25 @@ import math
 import os
 import random
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 from torch.utils.data._utils.collate import default_collate
 
-from ..checkpoint import (MODEL_FILE, STATE_FILE, check_run_dir, clear_run_dir, remove_stale_temps, save_policy,
-                          save_train_state)
+from ..checkpoint import (
+    MODEL_FILE,
+    STATE_FILE,
+    check_run_dir,
+    clear_run_dir,
+    remove_stale_temps,
+    save_policy,
+    save_train_state,
+)
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..errors import TrainingError
@@ -390,7 +398,7 @@ class Trainer:
         if path.exists() and path.stat().st_size > 0:
             _rewrite_rows(path, step)  # rows after the checkpoint we resume from go; an older header is updated
         new_log = not path.exists() or path.stat().st_size == 0
-        self._log_fh = open(path, "a", newline="")
+        self._log_fh = open(path, "a", newline="")  # noqa: SIM115 (open for the whole run; finish() closes it)
         self._csv = csv.writer(self._log_fh)
         if new_log:
             self._csv.writerow(METRICS_HEADER)

@@ -78,7 +78,7 @@ class GccPhatParams(SpectrogramParams):
     window: bool = Field(True, description="Hann-taper each frame before the FFT")
 
     @model_validator(mode="after")
-    def _lag_fits(self) -> "GccPhatParams":
+    def _lag_fits(self) -> GccPhatParams:
         if self.max_lag is not None and self.max_lag >= self.frame_length:
             raise ValueError(f"max_lag ({self.max_lag}) must be smaller than frame_length ({self.frame_length})")
         return self

@@ -26,7 +26,7 @@ class MelParams(StrictModel):
     log_floor: float = Field(1e-6, gt=0, description="added before the log so silence stays finite")
 
     @model_validator(mode="after")
-    def _check(self) -> "MelParams":
+    def _check(self) -> MelParams:
         if self.win_length is not None and self.win_length > self.n_fft:
             raise ValueError(f"win_length ({self.win_length}) cannot exceed n_fft ({self.n_fft})")
         return self
