@@ -13,6 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from soundact import SoundactError
+from soundact.audio import AudioFileError
 from soundact.augment.noise_sources import (
     SYNTH_KINDS,
     TARGET_RMS,
@@ -181,22 +183,34 @@ def riff(fmt_tag: int, bits: int = 16, data: bytes = b"\x00\x00" * 4, with_data:
     return b"RIFF" + struct.pack("<I", len(body)) + body
 
 
+def ulaw() -> bytes:
+    import io
+
+    import soundfile as sf
+
+    buf = io.BytesIO()
+    sf.write(buf, np.full(100, 0.1, np.float32), 8000, format="WAV", subtype="ULAW")
+    return buf.getvalue()
+
+
 @pytest.mark.parametrize(
     "content,match",
     [
-        (b"this is not audio at all", r"bad\.wav: not a WAV file"),
-        (riff(0x0055), r"bad\.wav: unsupported WAV encoding \(format tag 0x0055\)"),
-        (riff(0x0001, bits=12), r"bad\.wav: 12-bit pcm WAV is not supported"),
-        (riff(0x0001, with_data=False), r"bad\.wav: no data chunk found"),
-        (riff(0x0001, data=b""), r"bad\.wav: the WAV file holds no audio samples"),
-        (b"", r"bad\.wav: not a WAV file"),
+        (b"this is not audio at all", r"bad\.wav: not a WAV or FLAC file that can be read \(Format not recognised"),
+        (riff(0x0055), r"bad\.wav: not a WAV or FLAC file that can be read \(.*Malformed 'fmt ' chunk"),
+        (ulaw(), r"bad\.wav: unsupported sample format ULAW"),
+        (riff(0x0001, with_data=False), r"bad\.wav: not a WAV or FLAC file that can be read \(.*No 'data' chunk"),
+        (riff(0x0001, data=b""), r"bad\.wav: the file holds no audio samples"),
+        (riff(0x0001, data=b"\x00\x01" * 4)[:-3], r"bad\.wav: truncated: its header announces 8 bytes of audio"),
+        (b"", r"bad\.wav: the file is empty \(0 bytes\)"),
     ],
 )
 def test_a_bad_wav_fails_when_the_source_is_built_and_names_the_file(tmp_path, content, match):
     write_wav(tmp_path / "good.wav", sine(100, 0.01, 8000), 8000)
     (tmp_path / "bad.wav").write_bytes(content)
-    with pytest.raises(WavFormatError, match=match):
+    with pytest.raises(WavFormatError, match=match) as info:
         FolderNoise(tmp_path, 8000)
+    assert isinstance(info.value, AudioFileError) and isinstance(info.value, SoundactError)  # one error type
 
 
 def test_the_lru_cache_respects_its_budget(tmp_path):
@@ -205,8 +219,20 @@ def test_the_lru_cache_respects_its_budget(tmp_path):
     src = FolderNoise(tmp_path, 8000, cache_mb=7000 / 2**20)
     for i in range(4):
         src.clip(i)
-    assert list(src._cache) == [2, 3] and src._cached_bytes == 6400
+    assert [Path(k[0]).name for k in src.cache] == ["2.wav", "3.wav"] and src.cache.bytes == 6400
     assert torch.equal(src.clip(0), FolderNoise(tmp_path, 8000, cache_mb=0).clip(0))  # evicted clips reload the same
+
+
+@pytest.mark.parametrize("normalize", ["rms", "peak", "none"])
+def test_changing_a_draw_does_not_change_the_cached_clip(tmp_path, normalize):
+    write_wav(tmp_path / "a.wav", sine(100, 0.1, 8000), 8000)
+    src = FolderNoise(tmp_path, 8000, normalize=normalize)
+    first = src.sample(500, gen(0))
+    kept = first.clone()
+    first += 1.0
+    whole = src.clip(0)
+    whole *= 0.0
+    assert torch.equal(src.sample(500, gen(0)), kept)
 
 
 @settings(max_examples=40, deadline=None)

@@ -7,6 +7,7 @@ import pytest
 from scipy.io import wavfile
 
 import soundact.sim as sim
+from soundact.audio import AudioFileError
 from soundact.sim import sounds
 from soundact.sim.scenarios import scenario_set
 
@@ -101,10 +102,11 @@ def test_bad_wav_folders_and_files_fail_with_the_reason(tmp_path):
     bad.parent.mkdir()
     bad.write_bytes(b"RIFF....WAVEjunk")
     lib = sounds.WavLibrary(bad.parent)
-    with pytest.raises(ValueError, match="broken.wav: not a readable WAV file"):
+    with pytest.raises(ValueError, match=r"broken\.wav: not a WAV or FLAC file that can be read") as info:
         lib.load(lib.files[0])
+    assert isinstance(info.value, AudioFileError)  # the one error type of soundact.audio, as the noise folders
     _write(tmp_path / "silent" / "zero.wav", 16_000, np.zeros(1600, np.int16))
-    with pytest.raises(ValueError, match="zero.wav: is silent"):
+    with pytest.raises(AudioFileError, match="zero.wav: is silent"):
         sounds.read_wav(tmp_path / "silent" / "zero.wav")
     (tmp_path / "csv" / "audio").mkdir(parents=True)
     _write(tmp_path / "csv" / "audio" / "a.wav", 16_000, (np.ones(1600) * 1000).astype(np.int16))

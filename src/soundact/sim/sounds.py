@@ -1,37 +1,34 @@
 """Source signals, synthesised locally (no downloads): the ringing clock and the five distractor types of the paper.
 
-Every generator takes ``(n, fs, rng)`` and returns a float32 mono signal of ``n`` samples, deterministic for a given
-generator state. Signals are produced once per episode (vectorised numpy) and then read by the acoustic renderer,
-so a step costs no synthesis. A folder of WAV files (ESC-50's layout or any folder of .wav) can stand in for the
-synthetic distractors: see :class:`WavLibrary`.
+The distractors are the ``sim`` family of the one sound library shared with the augmentations
+(:mod:`soundact.audio.library`): every generator takes ``(n, fs, rng)`` and returns a float32 mono signal of ``n``
+samples, deterministic for a given generator state. Signals are produced once per episode (vectorised numpy) and
+then read by the acoustic renderer, so a step costs no synthesis. :func:`synthesise` also takes any other sound of
+the library by its qualified name (``aug.chords``). A folder of WAV/FLAC files (ESC-50's layout or any folder of
+.wav) can stand in for the synthetic distractors: see :class:`WavLibrary`, which reads with
+:func:`soundact.audio.read_audio`.
 """
 
 from __future__ import annotations
 
 import csv
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import signal as sps
-from scipy.io import wavfile
+
+from ..audio import library
+from ..audio.io import AudioFileError, read_audio
+from ..audio.sim_synths import GENERATORS, REFERENCE_RMS, _normalise, alarm, beep, conversation, keyboard, music
+from ..audio.sim_synths import KINDS as DISTRACTOR_KINDS
+
+# the generators lived here before the sound library; they stay importable from here
+__all__ = [
+    "DISTRACTOR_KINDS", "ESC50_CATEGORIES", "FS", "GENERATORS", "REFERENCE_RMS", "ClockSound", "WavLibrary",
+    "alarm", "beep", "conversation", "keyboard", "music", "read_wav", "synthesise",
+]
 
 FS = 48_000
-DISTRACTOR_KINDS = ("music", "conversation", "keyboard", "alarm", "beep")
-# every signal is scaled to this RMS before the scenario's level is applied, so levels compare like with like
-REFERENCE_RMS = 0.25
-
-
-def _normalise(x: np.ndarray) -> np.ndarray:
-    rms = float(np.sqrt(np.mean(x.astype(np.float64) ** 2)))
-    return (x * (REFERENCE_RMS / rms) if rms > 0 else x).astype(np.float32)
-
-
-def _envelope(t: np.ndarray, attack: float, decay: float) -> np.ndarray:
-    """Attack ramp then exponential decay; t is time since the onset (negative = silence)."""
-    env = np.where(t < attack, np.clip(t / attack, 0.0, 1.0), np.exp(-(t - attack) / decay))
-    return np.where(t < 0, 0.0, env)
 
 
 # -- the target: an electronic alarm clock ---------------------------------------------------------------------------
@@ -46,7 +43,7 @@ class ClockSound:
     phase_s: float = 0.0  # where in the pattern the episode starts (the alarm began before the robot listened)
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> "ClockSound":
+    def sample(cls, rng: np.random.Generator) -> ClockSound:
         beeps = int(rng.integers(3, 5))
         beep_s = float(rng.uniform(0.06, 0.09))
         period = 2 * beeps * beep_s + float(rng.uniform(0.30, 0.50))
@@ -76,153 +73,10 @@ class ClockSound:
         return _normalise(env * tone)
 
 
-# -- distractors -----------------------------------------------------------------------------------------------------
-def _at_low_rate(gen):
-    """Synthesise band-limited material at a third of the rate, then resample: 3x less work for the same sound."""
-
-    def wrapped(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-        low = gen(-(-n // 3) + 8, fs // 3, rng)
-        return _normalise(sps.resample_poly(low, 3, 1)[:n])
-
-    wrapped.__doc__ = gen.__doc__
-    wrapped.__name__ = gen.__name__
-    return wrapped
-
-
-@_at_low_rate
-def music(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    """Classical-music-like: a diatonic chord progression with a melody, string-ish additive tones with vibrato."""
-    t = np.arange(n) / fs
-    out = np.zeros(n)
-    root = 196.0 * 2 ** (int(rng.integers(0, 12)) / 12)
-    scale = np.array([0, 2, 4, 5, 7, 9, 11, 12, 14, 16])
-    chords = [(0, 2, 4), (3, 5, 7), (4, 6, 8), (0, 2, 4), (5, 7, 9), (1, 3, 5), (4, 6, 8)]
-    beat = float(rng.uniform(0.35, 0.55))
-    partials = np.arange(1, 7)
-    amps = 1.0 / partials**1.3
-
-    def note(f0: float, start: float, dur: float, gain: float) -> None:
-        i0, i1 = int(start * fs), min(n, int((start + dur + 0.3) * fs))
-        if i0 >= n:
-            return
-        tt = t[i0:i1] - start
-        vib = 1 + 0.004 * np.sin(2 * np.pi * 5.5 * tt)
-        env = _envelope(tt, 0.04, dur * 0.6) * (tt < dur + 0.3)
-        ph = 2 * np.pi * f0 * np.cumsum(vib) / fs
-        out[i0:i1] += gain * env * (np.sin(np.outer(ph, partials)) @ amps)
-
-    start, c = 0.0, int(rng.integers(0, len(chords)))
-    while start < t[-1]:
-        chord = chords[c % len(chords)]
-        for deg in chord:
-            note(root * 2 ** (scale[deg] / 12), start, 4 * beat, 0.25)
-        for b in range(4):  # melody: one note per beat, an octave up
-            deg = int(rng.choice(scale[:8]))
-            note(root * 2 * 2 ** (deg / 12), start + b * beat, beat * float(rng.uniform(0.6, 1.0)), 0.35)
-        start += 4 * beat
-        c += int(rng.integers(1, 3))
-    return _normalise(out)
-
-
-_VOWELS = np.array(  # formants F1, F2, F3 (Hz) of a few vowels
-    [[730, 1090, 2440], [270, 2290, 3010], [300, 870, 2240], [530, 1840, 2480], [570, 840, 2410], [660, 1720, 2410]]
-)
-
-
-def _resonator(x: np.ndarray, f: float, bw: float, fs: int) -> np.ndarray:
-    r = np.exp(-np.pi * bw / fs)
-    a = [1.0, -2 * r * np.cos(2 * np.pi * f / fs), r * r]
-    return sps.lfilter([1 - r], a, x)
-
-
-@_at_low_rate
-def conversation(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    """Conversation-like babble: two formant-synthesised voices taking turns, syllables with intonation and pauses."""
-    out = np.zeros(n)
-    for voice, f0_base in enumerate((float(rng.uniform(100, 140)), float(rng.uniform(190, 240)))):
-        pos = int(rng.uniform(0.0, 0.8) * fs) + voice * int(1.2 * fs)
-        while pos < n:
-            # a phrase of syllables, then the other voice's turn
-            for _ in range(int(rng.integers(3, 9))):
-                dur = int(rng.uniform(0.12, 0.28) * fs)
-                seg = min(dur, n - pos)
-                if seg <= 0:
-                    break
-                tt = np.arange(seg) / fs
-                f0 = f0_base * (1 + 0.15 * np.sin(np.pi * tt / (dur / fs)) * rng.uniform(-1, 1))
-                ph = np.cumsum(f0) / fs
-                src = (np.diff(np.floor(ph), prepend=0.0) > 0).astype(float)  # glottal pulses
-                src += 0.05 * rng.standard_normal(seg)  # breath
-                formants = _VOWELS[int(rng.integers(0, len(_VOWELS)))]
-                y = sum(_resonator(src, float(f), 80.0 + 0.05 * float(f), fs) * g for f, g in zip(formants, (1, 0.6, 0.3)))
-                out[pos : pos + seg] += y * np.hanning(seg)
-                pos += dur + int(rng.uniform(0.0, 0.06) * fs)
-            pos += int(rng.uniform(1.0, 2.2) * fs)
-    return _normalise(out)
-
-
-def keyboard(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    """Keyboard typing: bursts of short broadband clicks (key down and up) with a lower thud for the space bar."""
-    out = np.zeros(n)
-    click_len = int(0.012 * fs)
-    tt = np.arange(click_len) / fs
-    b, a = sps.butter(2, [1500 / (fs / 2), 9000 / (fs / 2)], btype="band")
-    t = float(rng.uniform(0, 0.3))
-    k = 0
-    while t < n / fs:
-        i = int(t * fs)
-        space = k % int(rng.integers(4, 8)) == 0
-        noise = sps.lfilter(b, a, rng.standard_normal(click_len))
-        click = noise * np.exp(-tt / (0.0025 if not space else 0.004))
-        if space:
-            click += 0.8 * np.sin(2 * np.pi * 180 * tt) * np.exp(-tt / 0.006)
-        for j, g in ((i, 1.0), (i + int(rng.uniform(0.06, 0.1) * fs), 0.5)):  # press, then release
-            if j < n:
-                m = min(click_len, n - j)
-                out[j : j + m] += g * click[:m]
-        k += 1
-        t += float(rng.exponential(0.14)) + 0.05
-        if rng.random() < 0.08:  # a pause between words or lines
-            t += float(rng.uniform(0.4, 1.2))
-    return _normalise(out)
-
-
-def alarm(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    """Another alarm clock, mechanical: a hammer striking two bells ~20 times a second, ringing in bursts."""
-    t = np.arange(n) / fs
-    f = float(rng.uniform(1800, 2600))
-    partials = np.array([1.0, 2.32, 4.25])
-    strike_hz = float(rng.uniform(16, 22))
-    ts = np.mod(t, 1 / strike_hz)
-    ring = np.exp(-ts / 0.02)
-    tone = np.sin(2 * np.pi * np.outer(t, f * partials)) @ np.array([1.0, 0.5, 0.25])
-    on_s, off_s = float(rng.uniform(1.5, 3.0)), float(rng.uniform(0.5, 1.2))
-    tb = np.mod(t + float(rng.uniform(0, on_s + off_s)), on_s + off_s)
-    gate = np.clip(np.minimum(tb, on_s - tb) / 0.01, 0, 1) * (tb < on_s)
-    return _normalise(tone * ring * gate)
-
-
-def beep(n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    """A similar beep (a microwave or a phone): pure-tone beeps in pairs near the clock's pitch, the hardest distractor."""
-    t = np.arange(n) / fs
-    f = float(rng.uniform(2200, 3800))
-    beep_s = float(rng.uniform(0.08, 0.15))
-    period = float(rng.uniform(0.8, 1.4))
-    tp = np.mod(t + float(rng.uniform(0, period)), period)
-    env = np.zeros(n)
-    for k in range(2):
-        tb = tp - k * 2 * beep_s
-        env += np.clip(np.minimum(tb, beep_s - tb) / 0.003, 0, 1) * (tb >= 0) * (tb < beep_s)
-    return _normalise(env * np.sin(2 * np.pi * f * t))
-
-
-GENERATORS = {"music": music, "conversation": conversation, "keyboard": keyboard, "alarm": alarm, "beep": beep}
-
-
 def synthesise(kind: str, n: int, fs: int, rng: np.random.Generator) -> np.ndarray:
-    if kind not in GENERATORS:
-        raise ValueError(f"unknown distractor kind {kind!r}; expected one of {', '.join(DISTRACTOR_KINDS)}")
-    return GENERATORS[kind](n, fs, rng)
+    """``n`` samples of distractor ``kind`` (one of :data:`DISTRACTOR_KINDS`, or a qualified library name) at RMS
+    :data:`REFERENCE_RMS`."""
+    return library.synthesise(kind, n, fs, rng, family="sim", rms=REFERENCE_RMS)
 
 
 # -- WAV folders -----------------------------------------------------------------------------------------------------
@@ -235,11 +89,13 @@ ESC50_CATEGORIES = {
 }
 
 
+
 class WavLibrary:
     """Distractor clips from a folder: ESC-50 (``audio/*.wav`` with ``meta/esc50.csv``) or any folder of ``.wav``.
 
-    Clips are read with scipy (PCM 8/16/24/32-bit or float), mixed to mono and resampled to ``fs`` with a
-    polyphase filter, so a 44.1 kHz clip is not mixed into 48 kHz audio at the wrong speed.
+    Clips are read by :func:`soundact.audio.read_audio` (soundfile: integer PCM of any width or float, to the
+    same full scale), mixed to mono and resampled to ``fs`` with torchaudio's sinc resampler, so a 44.1 kHz clip
+    is not mixed into 48 kHz audio at the wrong speed; decoded clips are kept in the shared byte-bounded cache.
     """
 
     def __init__(self, folder: str | Path, fs: int = FS):
@@ -260,7 +116,6 @@ class WavLibrary:
                     if "filename" not in row or "category" not in row:
                         raise ValueError(f"{csv_path}: expected ESC-50 columns 'filename' and 'category', got {list(row)}")
                     self.categories[row["filename"]] = row["category"]
-        self._cache: dict[Path, np.ndarray] = {}
 
     def candidates(self, kind: str) -> list[Path]:
         wanted = ESC50_CATEGORIES.get(kind, ())
@@ -268,9 +123,8 @@ class WavLibrary:
         return hits or self.files
 
     def load(self, path: Path) -> np.ndarray:
-        if path not in self._cache:
-            self._cache[path] = read_wav(path, self.fs)
-        return self._cache[path]
+        """The whole clip, mono float32 at ``fs`` (read-only: it is the cached array)."""
+        return read_wav(path, self.fs)
 
     def clip(self, kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` samples for a distractor of ``kind``: a clip chosen by ``rng``, looped to length."""
@@ -282,33 +136,11 @@ class WavLibrary:
 
 
 def read_wav(path: str | Path, fs: int = FS) -> np.ndarray:
-    """A WAV file as float32 mono at ``fs``; errors name the file and what is wrong with it."""
-    path = Path(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", wavfile.WavFileWarning)  # unknown chunks (metadata) are harmless
-            rate, data = wavfile.read(path)
-    except Exception as exc:  # noqa: BLE001 - scipy raises several types for bad files
-        raise ValueError(f"{path}: not a readable WAV file (PCM or float): {exc}") from None
-    if data.dtype == np.uint8:
-        x = (data.astype(np.float32) - 128) / 128
-    elif np.issubdtype(data.dtype, np.integer):
-        x = data.astype(np.float32) / float(np.iinfo(data.dtype).max)
-    elif np.issubdtype(data.dtype, np.floating):
-        x = data.astype(np.float32)
-    else:
-        raise ValueError(f"{path}: unsupported WAV sample type {data.dtype}")
-    if x.ndim == 2:
-        x = x.mean(axis=1)
-    if x.ndim != 1 or len(x) < 16:
-        raise ValueError(f"{path}: expected a mono or multi-channel clip of at least 16 samples, got shape {data.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{path}: has non-finite samples")
-    if rate != fs:
-        from math import gcd
+    """A WAV/FLAC file as float32 mono at ``fs`` (:func:`soundact.audio.read_audio`), refused when it is silent.
 
-        g = gcd(int(rate), int(fs))
-        x = sps.resample_poly(x, fs // g, int(rate) // g).astype(np.float32)
+    Errors are :class:`soundact.audio.AudioFileError` (a ``ValueError``) naming the file and what is wrong.
+    """
+    x = read_audio(path, fs, channels="mono")
     if not np.any(x):
-        raise ValueError(f"{path}: is silent (all samples are zero)")
+        raise AudioFileError(path, "is silent (all samples are zero): it cannot be scaled to a distractor's level")
     return x
