@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import threading
 from collections import OrderedDict
 from collections.abc import Hashable, Iterator
@@ -87,14 +88,14 @@ def _soundfile():
     return soundfile
 
 
-def _stat(path: Path) -> os.stat_result:
+def _stat(path: str | os.PathLike) -> os.stat_result:
     try:
-        st = path.stat()
+        st = os.stat(path)
     except FileNotFoundError:
         raise AudioFileError(path, "no such file") from None
     except OSError as exc:
         raise AudioFileError(path, f"cannot read the file ({exc.strerror or exc})") from None
-    if not path.is_file():
+    if not stat.S_ISREG(st.st_mode):
         raise AudioFileError(path, "is not a file")
     return st
 
@@ -239,14 +240,14 @@ def read_audio(
         raise ValueError(f"rate must be a positive whole number of Hz or None, got {rate!r}")
     if cache is _DEFAULT:
         cache = DEFAULT_CACHE
-    path = Path(path)
+    # a cache hit costs one stat: it runs per draw in augmentation (abspath makes no system call)
     st = _stat(path)
-    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, None if rate is None else int(rate), channels)
+    key = (os.path.abspath(path), st.st_mtime_ns, st.st_size, None if rate is None else int(rate), channels)
     if cache is not None:
         hit = cache.get(key)
         if hit is not None:
             return hit
-    x = _decode(path, rate, channels)
+    x = _decode(Path(path), rate, channels)
     x.setflags(write=False)
     if cache is not None:
         cache.put(key, x)
