@@ -13,20 +13,31 @@ from torch import nn
 from .errors import SoundactError
 from .normalizer import Normalizer
 from .registry import RegistryError, get_component
-from .specs import ComponentSpec, PolicySpec, SpecError, validate_params
+from .specs import ComponentSpec, PolicySpec, SpecError, component_failure, validate_params
 
 VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
 
 
 def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> nn.Module:
-    """Build one component; a problem with its params or sizes is a SpecError naming ``path``."""
+    """Build one component; a problem with its params or sizes is a SpecError naming ``path``.
+
+    The contract is a ``ValueError`` naming the field; anything else a constructor raises (a plugin's
+    ``TypeError`` or ``RuntimeError``) is reported the same way, naming the component's class and the exception,
+    so one broken plugin breaks only the specs that use it. The original exception stays chained for debugging.
+    """
     params, problems = validate_params(kind, cs, path)
     if problems:
         raise SpecError(f"{kind} {cs.name!r}", problems)
+    cls = get_component(kind, cs.name)
     try:
-        return get_component(kind, cs.name)(params, **context)
-    except ValueError as exc:
+        return cls(params, **context)
+    except ValueError as exc:  # the contract (a WeightsError too: it is a ValueError)
         raise SpecError(f"{kind} {cs.name!r}", [(path, str(exc))]) from None
+    except SoundactError:
+        raise  # says what is wrong already (a nested component's registry lookup)
+    except Exception as exc:  # noqa: BLE001 - a component's own bug, reported against its slot
+        raise SpecError(f"{kind} {cs.name!r}",
+                        [(path, component_failure(kind, cs.name, cls, "being built", exc))]) from exc
 
 
 class ObservationError(SoundactError, ValueError):

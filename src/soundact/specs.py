@@ -29,6 +29,29 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
+class _Section(StrictModel):
+    """A section of the spec itself: NaN and infinity are never one of its rates, lengths or coefficients
+    (``.inf`` would pass every ``gt=0``)."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+
+# Upper bounds of sizes: generous for real use, but a width of 1e13 is refused when the spec is read, with the
+# bound in the message, rather than when building it fails or fills the memory. Components bound theirs with them.
+MAX_WIDTH = 16384  # feature widths and channel counts
+MAX_IMAGE_SIZE = 4096  # pixels
+MAX_AUDIO_RATE = 384000  # Hz: the highest rate audio interfaces record at
+MAX_AUDIO_SECONDS = 60.0
+MAX_AUDIO_CHANNELS = 64
+MAX_STEPS = 1024  # observation history, action horizon, state and action dims
+MAX_CONTROL_RATE = 1000.0  # Hz
+MAX_COUNT = 10**9  # training steps, epochs and intervals
+# raw spec data: deeper nesting than this, or more nodes (aliases expanded), is not a spec but an attack or a bug
+MAX_DEPTH = 32
+MAX_NODES = 100_000
+MAX_FILE_BYTES = 1 << 20  # a spec file is a few KB
+
+
 class ComponentParams(StrictModel):
     """Base of every component's ``Params`` model."""
 
@@ -38,65 +61,78 @@ class ComponentSpec(StrictModel):
     params: dict[str, Any] = Field(default_factory=dict, description="parameters, validated by the component")
 
 
-class ObservationSpec(StrictModel):
-    n_obs_steps: int = Field(2, ge=1, description="observation steps given to the policy (images and state)")
-    image_size: int = Field(224, ge=16, description="square image side the encoders see, pixels")
-    audio_rate: int = Field(16000, ge=1000, description="sample rate of the policy's audio window, Hz")
-    audio_seconds: float = Field(2.0, gt=0, description="length of the audio window ending at the current step")
-    audio_channels: int = Field(2, ge=1, description="microphone channels in the recording")
-    state_dim: int = Field(4, ge=1, description="proprioceptive state per step (end-effector pose, press state)")
-    control_rate: float = Field(20.0, gt=0, description="policy steps per second")
+class ObservationSpec(_Section):
+    n_obs_steps: int = Field(2, ge=1, le=MAX_STEPS,
+                             description="observation steps given to the policy (images and state)")
+    image_size: int = Field(224, ge=16, le=MAX_IMAGE_SIZE, description="square image side the encoders see, pixels")
+    audio_rate: int = Field(16000, ge=1000, le=MAX_AUDIO_RATE,
+                            description="sample rate of the policy's audio window, Hz")
+    audio_seconds: float = Field(2.0, gt=0, le=MAX_AUDIO_SECONDS,
+                                 description="length of the audio window ending at the current step")
+    audio_channels: int = Field(2, ge=1, le=MAX_AUDIO_CHANNELS, description="microphone channels in the recording")
+    state_dim: int = Field(4, ge=1, le=MAX_STEPS,
+                           description="proprioceptive state per step (end-effector pose, press state)")
+    control_rate: float = Field(20.0, gt=0, le=MAX_CONTROL_RATE, description="policy steps per second")
 
     @property
     def audio_samples(self) -> int:
         return int(round(self.audio_rate * self.audio_seconds))
 
 
-class ActionSpec(StrictModel):
-    dim: int = Field(3, ge=1, description="action dimensions (relative end-effector translation)")
-    horizon: int = Field(16, ge=1, description="steps of the predicted action trajectory")
-    n_action_steps: int = Field(8, ge=1, description="steps executed from each predicted chunk")
+class ActionSpec(_Section):
+    dim: int = Field(3, ge=1, le=MAX_STEPS, description="action dimensions (relative end-effector translation)")
+    horizon: int = Field(16, ge=1, le=MAX_STEPS, description="steps of the predicted action trajectory")
+    n_action_steps: int = Field(8, ge=1, le=MAX_STEPS, description="steps executed from each predicted chunk")
 
     @model_validator(mode="after")
-    def _steps_fit(self) -> "ActionSpec":
+    def _steps_fit(self) -> ActionSpec:
         if self.n_action_steps > self.horizon:
             raise ValueError(f"n_action_steps ({self.n_action_steps}) cannot exceed horizon ({self.horizon})")
         return self
 
 
-class TrainingSpec(StrictModel):
-    batch_size: int = Field(64, ge=1)
-    epochs: int = Field(50, ge=1)
-    lr: float = Field(1e-4, gt=0)
+class TrainingSpec(_Section):
+    batch_size: int = Field(64, ge=1, le=65536)
+    epochs: int = Field(50, ge=1, le=MAX_COUNT)
+    lr: float = Field(1e-4, gt=0, le=10.0)
     betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = Field(1e-6, ge=0)
-    warmup_steps: int = Field(500, ge=0)
+    warmup_steps: int = Field(500, ge=0, le=MAX_COUNT)
     grad_clip: float = Field(1.0, gt=0)
     ema_power: float = Field(0.75, gt=0)
     ema_max_decay: float = Field(0.9999, ge=0, le=1)
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto", description="auto: bf16 where the device runs it natively (CUDA bf16, CPU AMX/AVX512-BF16), else fp32"
     )
-    seed: int = 0
-    checkpoint_every: int = Field(500, ge=1, description="optimizer steps between checkpoints")
+    # torch, NumPy and the epoch permutation (seed * 100003 + epoch) all take a seed of this range
+    seed: int = Field(0, ge=0, le=2**32 - 1)
+    checkpoint_every: int = Field(500, ge=1, le=MAX_COUNT, description="optimizer steps between checkpoints")
     val_episodes: Literal["auto"] | int = Field(
         "auto", description="episodes held out for a validation loss (spread over the dataset); 0: none; "
                             "auto: 3 when the dataset has at least 10 episodes, else none"
     )
-    val_every: int = Field(100, ge=1, description="optimizer steps between validation losses")
+    val_every: int = Field(100, ge=1, le=MAX_COUNT, description="optimizer steps between validation losses")
+
+    @field_validator("betas")
+    @classmethod
+    def _betas_in_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not all(0 <= b < 1 for b in v):
+            raise ValueError(f"Adam's betas must be in [0, 1), got {list(v)}")
+        return v
 
     @field_validator("val_episodes", mode="before")
     @classmethod
     def _val_episodes_count(cls, v: Any) -> Any:
-        if v != "auto" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
-            raise ValueError(f"must be 'auto' or an int >= 0, got {v!r}")
+        if v != "auto" and (isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_COUNT):
+            raise ValueError(f"must be 'auto' or an int in [0, {MAX_COUNT}], got {v!r}")
         return v
 
 
 class PolicySpec(StrictModel):
     name: str = Field(description="a name for this configuration (letters, digits and . _ - @ +: it names the run folder)")
     description: str = ""
-    width: int = Field(768, ge=8, description="feature width of every modality token and of the fused vector")
+    width: int = Field(768, ge=8, le=MAX_WIDTH,
+                       description="feature width of every modality token and of the fused vector")
     observation: ObservationSpec = Field(default_factory=ObservationSpec)
     action: ActionSpec = Field(default_factory=ActionSpec)
     audio_encoder: ComponentSpec | None = None
@@ -126,7 +162,7 @@ class PolicySpec(StrictModel):
         return v
 
     @model_validator(mode="after")
-    def _has_a_sense(self) -> "PolicySpec":
+    def _has_a_sense(self) -> PolicySpec:
         if self.audio_encoder is None and self.vision_encoder is None:
             raise ValueError("a policy needs at least one of audio_encoder and vision_encoder")
         return self
@@ -196,26 +232,90 @@ def explain_error(err: dict, model: type[BaseModel], prefix: str) -> tuple[str, 
     return path, f"{err['msg']} (got {given_s})"
 
 
+def component_failure(kind: str, name: str, cls: Any, doing: str, exc: BaseException) -> str:
+    """The message for a component whose own code raised something other than the ``ValueError`` the contract
+    asks for: a bug in that component, reported against its slot so that it breaks only itself."""
+    from .registry import registry
+
+    origin = next((r.origin for r in registry(kind).registrations() if r.name == name), "unknown origin")
+    who = f"{getattr(cls, '__module__', '?')}.{getattr(cls, '__qualname__', cls)}"
+    return (f"{kind} {name!r} ({who}, {origin}) raised {type(exc).__name__} while {doing}: {exc} "
+            "(a bug in that component: invalid input should be a ValueError naming the field)")
+
+
 def validate_params(kind: str, cs: ComponentSpec, path: str) -> tuple[BaseModel | None, list[tuple[str, str]]]:
-    """Validate a component's params with its own model. Returns (params, problems)."""
+    """Validate a component's params with its own model. Returns (params, problems).
+
+    Whatever the component's validators raise is a problem of its slot, never an exception: pydantic turns
+    ``ValueError`` into a field error; anything else (a ``TypeError`` from a plugin's validator) is named with
+    the plugin's class, so one broken plugin cannot stop a batch of specs.
+    """
     try:
         cls = get_component(kind, cs.name)
     except RegistryError as exc:
         return None, [(f"{path}.name", str(exc))]
     try:
-        return cls.Params.model_validate(cs.params), []
+        params = cls.Params.model_validate(cs.params)
+        params.model_dump(mode="json")  # what resolve_spec writes back: a field that cannot be written is a problem now
+        return params, []
     except ValidationError as exc:
         return None, [explain_error(e, cls.Params, f"{path}.params") for e in exc.errors()]
+    except Exception as exc:  # noqa: BLE001 - a component's own bug, reported against its slot
+        return None, [(f"{path}.params", component_failure(kind, cs.name, cls, "validating its params", exc))]
+
+
+def check_structure(data: Any, source: str) -> None:
+    """Refuse raw spec data nested deeper than :data:`MAX_DEPTH` or holding more than :data:`MAX_NODES` values.
+
+    A spec is a few levels deep and a few hundred values; YAML aliases can make a small file expand
+    exponentially (or refer to itself), and deep nesting overflows the recursion of every later step. The walk
+    is iterative and stops at the limits, so it cannot itself overflow or hang.
+    """
+    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
+    nodes = 0
+    while stack:
+        x, depth, path = stack.pop()
+        nodes += 1
+        if nodes > MAX_NODES:
+            raise SpecError(source, [("", f"too large: more than {MAX_NODES} values (YAML aliases expanded); "
+                                          "a spec holds a few hundred")])
+        if isinstance(x, dict):
+            children = [(_join(path, k), v) for k, v in x.items()]
+        elif isinstance(x, (list, tuple)):
+            children = [(_join(path, i), v) for i, v in enumerate(x)]
+        else:
+            continue
+        if children and depth >= MAX_DEPTH:
+            shown = path if len(path) <= 80 else path[:77] + "..."
+            raise SpecError(source, [(shown, f"nested deeper than {MAX_DEPTH} levels (or a YAML alias refers to "
+                                             "itself); a spec is a few levels deep")])
+        stack.extend((v, depth + 1, p) for p, v in children)
+
+
+def _raw_component_problems(data: dict) -> list[tuple[str, str]]:
+    """Params problems of the components whose name and params are well-formed in raw data whose structure
+    failed: all problems of a file are reported at once, the structural ones and the params ones."""
+    problems: list[tuple[str, str]] = []
+    for path, comp in _component_entries(data):
+        name, params = comp.get("name"), comp.get("params", {})
+        if not isinstance(name, str) or not isinstance(params, dict):
+            continue  # the structural errors already name this slot
+        kind = "augmentation" if path.startswith("augmentations.") else path
+        problems += validate_params(kind, ComponentSpec.model_construct(name=name, params=params), path)[1]
+    return problems
 
 
 def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
-    """Validate a spec given as a plain dict; fill every component's defaults."""
+    """Validate a spec given as a plain dict; fill every component's defaults. Every problem is reported at
+    once: a structural one (a wrong field, a bad size) does not hide the component params' problems."""
     if not isinstance(data, dict):
         raise SpecError(source, [("", f"expected a mapping at the top level, got {type(data).__name__}")])
+    check_structure(data, source)
     try:
         spec = PolicySpec.model_validate(data)
     except ValidationError as exc:
-        raise SpecError(source, [explain_error(e, PolicySpec, "") for e in exc.errors()]) from None
+        problems = [explain_error(e, PolicySpec, "") for e in exc.errors()]
+        raise SpecError(source, problems + _raw_component_problems(data)) from None
     problems: list[tuple[str, str]] = []
     resolved = spec.model_dump()
     for kind, path, cs in spec.components():
@@ -345,7 +445,7 @@ def apply_profile(data: dict, profile: dict, source: str = "<overlay>") -> dict:
 
     try:
         # 1. swaps by name: the old component's params belong to it and go with it
-        for path, comp in _component_entries(out):
+        for _path, comp in _component_entries(out):
             new = replace.get(comp.get("name"))
             if isinstance(new, str) and new != comp.get("name"):
                 comp.clear()
@@ -393,31 +493,70 @@ def parse_assignment(text: str) -> dict:
     parts = key.strip().split(".")
     if not sep or not all(p.strip() for p in parts):
         raise SpecError(text, [("", "expected key.path=value, e.g. training.epochs=3")])
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError as exc:
-        raise SpecError(text, [(key, f"the value is not valid YAML: {getattr(exc, 'problem', exc)}")]) from None
+    value = load_yaml_text(raw, text, key.strip()) if raw.strip() else None
+    check_structure(value, text)
     for part in reversed(parts):
         part = part.strip()
         value = {int(part) if part.isdigit() else part: value}
     return value
 
 
+def _exists(p: Path) -> bool:
+    # Path.exists raises for a name too long or with a NUL byte: such a path is simply not there
+    try:
+        return p.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def read_yaml(path: str | Path) -> dict:
     p = Path(path)
-    if not p.is_file():
-        raise SpecError(str(p), [("", "file not found" if not p.exists() else "not a file")])
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SpecError(str(p), [(where, f"not valid YAML: {getattr(exc, 'problem', exc)}")]) from None
+        is_file = p.is_file()
+    except (OSError, ValueError) as exc:
+        raise SpecError(str(p)[:200], [("", f"not a usable path: {getattr(exc, 'strerror', None) or exc}")]) from None
+    if not is_file:
+        raise SpecError(str(p), [("", "file not found" if not _exists(p) else "not a file")])
+    try:
+        size = p.stat().st_size
+        raw = p.read_bytes() if size <= MAX_FILE_BYTES else b""
+    except OSError as exc:
+        raise SpecError(str(p), [("", f"cannot be read: {exc.strerror or exc}")]) from None
+    if size > MAX_FILE_BYTES:
+        raise SpecError(str(p), [("", f"{size} bytes is too large for a spec file (at most {MAX_FILE_BYTES}; "
+                                      "a spec is a few KB)")])
+    try:
+        text = raw.decode("utf-8-sig")  # a byte-order mark is allowed, nothing else that is not UTF-8
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise SpecError(str(p), [(f"line {line}", f"not UTF-8 text: byte {raw[exc.start]:#04x} at offset "
+                                                  f"{exc.start} (a spec is a UTF-8 YAML file)")]) from None
+    data = load_yaml_text(text, str(p))
     if data is None:
         raise SpecError(str(p), [("", "the file is empty")])
     if not isinstance(data, dict):
         raise SpecError(str(p), [("", f"expected a mapping at the top level, got {type(data).__name__}")])
+    check_structure(data, str(p))
     return data
+
+
+def load_yaml_text(text: str, source: str, field: str = "") -> Any:
+    """``yaml.safe_load(text)``, every way it can fail a :class:`SpecError` naming ``source`` (and where).
+
+    Besides syntax errors (``YAMLError``), the safe loader raises ``ValueError`` for a bad explicit scalar
+    (``!!int abc``, ``!!timestamp 2020-13-45``) and ``RecursionError`` for deep nesting (its composer recurses).
+    """
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise SpecError(source, [(_join(field, where) if field and where else field or where,
+                                  f"not valid YAML: {getattr(exc, 'problem', None) or exc}")]) from None
+    except RecursionError:
+        raise SpecError(source, [(field, f"not a spec: nested far deeper than {MAX_DEPTH} levels")]) from None
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise SpecError(source, [(field, f"not valid YAML: {type(exc).__name__}: {exc}")]) from None
 
 
 # the Table I specs and the profiles, shipped inside the package (a checkout's specs/ links here)
@@ -432,10 +571,10 @@ def builtin_names(profiles: bool = False) -> list[str]:
 def find_spec_file(ref: str | Path, *, profile: bool = False) -> Path:
     """``ref`` as a path if that file exists, else the built-in spec (or profile) of that name: ``ours``, ``cpu``."""
     p = Path(ref)
-    if p.exists() or p.suffix or p.parent != Path("."):
+    if _exists(p) or p.suffix or p.parent != Path("."):
         return p  # a path: read_yaml says what is wrong with it, if anything
     builtin = (BUILTIN_SPECS / "profiles" if profile else BUILTIN_SPECS) / f"{p.name}.yaml"
-    if builtin.is_file():
+    if _exists(builtin) and builtin.is_file():
         return builtin
     kind = "profile" if profile else "spec"
     raise SpecError(str(p), [("", f"file not found, and not a built-in {kind} name "
@@ -453,15 +592,19 @@ def _builtin_label(path: Path, folder: Path) -> str:
 
 
 def _flow(data: dict) -> str:
-    return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=10**6).strip()
+    try:
+        return yaml.safe_dump(data, default_flow_style=True, sort_keys=False, width=10**6).strip()
+    except yaml.YAMLError:  # a dict overlay holding what YAML cannot write: the label is only a record
+        return repr(data)[:200]
 
 
 
 def read_overlay(overlay: str | Path | dict) -> tuple[dict, str]:
     """An overlay as (mapping, label): a YAML file, a built-in profile name, a dict or ``key.path=value``."""
     if isinstance(overlay, dict):
+        check_structure(overlay, "<overlay>")  # before deepcopy and YAML dumping, which recurse
         return copy.deepcopy(overlay), _flow(overlay)
-    if isinstance(overlay, str) and "=" in overlay and not Path(overlay).exists():
+    if isinstance(overlay, str) and "=" in overlay and not _exists(Path(overlay)):
         return parse_assignment(overlay), overlay
     if isinstance(overlay, (str, Path)):
         path = find_spec_file(overlay, profile=True)
@@ -474,6 +617,7 @@ def _read_base(spec: str | Path | dict | PolicySpec) -> tuple[dict, str]:
     if isinstance(spec, PolicySpec):
         return spec.model_dump(mode="json"), spec.name
     if isinstance(spec, dict):
+        check_structure(spec, "<spec>")
         return copy.deepcopy(spec), f"<{spec.get('name', 'spec')}>"
     if isinstance(spec, (str, Path)):
         path = find_spec_file(spec)
@@ -510,6 +654,51 @@ def load_spec(spec: str | Path | dict | PolicySpec, *overlays: str | Path | dict
         history.append(over_label)
     data["composed_from"] = history
     return resolve_spec(data, source or " + ".join(labels))
+
+
+_ABSENT = object()
+
+
+def _lookup(data: Any, path: str) -> Any:
+    """The raw value at a dotted field path, or ``_ABSENT``."""
+    for part in path.split(".") if path else []:
+        if isinstance(data, dict) and part in data:
+            data = data[part]
+        elif isinstance(data, list) and part.lstrip("-").isdigit() and -len(data) <= int(part) < len(data):
+            data = data[int(part)]
+        else:
+            return _ABSENT
+    return data
+
+
+def masked_problems(spec: str | Path | dict | PolicySpec, *overlays: str | Path | dict) -> list[tuple[str, str, str]]:
+    """The problems of the base spec alone that its overlays hide: ``(field path, problem, what replaced it)``.
+
+    Composing validates only the result, which is right (a profile may fix what it overrides), but a negative
+    image size replaced by a profile's is still a mistake in the base file: ``soundact spec show`` prints these
+    as notes. ``what replaced it`` is the first overlay that changed the field (or "the overlays" where no
+    single one did, e.g. for a problem of the whole spec).
+    """
+    if not overlays:
+        return []
+    try:
+        load_spec(spec)
+        return []
+    except SpecError as exc:
+        problems = exc.problems
+    base, _ = _read_base(spec)
+    base.pop("composed_from", None)
+    stages, data = [], base
+    for overlay in overlays:
+        over, label = read_overlay(overlay)
+        data = apply_profile(data, over, source=label)
+        stages.append((label, data))
+    out = []
+    for path, msg in problems:
+        before = _lookup(base, path)
+        by = next((label for label, d in stages if _lookup(d, path) != before), None)
+        out.append((path, msg, f"overlay {by}" if by else "the overlays"))
+    return out
 
 
 def same_spec(a: PolicySpec | str | dict, b: PolicySpec | str | dict) -> bool:

@@ -13,19 +13,19 @@ from pydantic import Field, field_validator
 from timm.models.resnet import BasicBlock, ResNet
 from torch import nn
 
-from ..specs import StrictModel
+from ..specs import MAX_WIDTH, StrictModel
 
 
 class ResNetParams(StrictModel):
     channels: list[int] = Field([64, 128, 256, 512], description="widths of the four ResNet-18 stages")
     norm: Literal["group", "batch"] = Field("group", description="GroupNorm (EMA-safe) or BatchNorm")
-    groups: int = Field(8, ge=1, description="GroupNorm groups (capped at a stage's width)")
+    groups: int = Field(8, ge=1, le=MAX_WIDTH, description="GroupNorm groups (capped at a stage's width)")
 
     @field_validator("channels")
     @classmethod
     def _four_positive(cls, v: list[int]) -> list[int]:
-        if len(v) != 4 or any(c < 1 for c in v):
-            raise ValueError(f"expected four positive stage widths, got {v}")
+        if len(v) != 4 or any(not 1 <= c <= MAX_WIDTH for c in v):
+            raise ValueError(f"expected four positive stage widths, at most {MAX_WIDTH}, got {v}")
         return v
 
 

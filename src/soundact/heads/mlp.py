@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from pydantic import Field, field_validator
 from torch import nn
 
-from ..specs import ComponentParams
+from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -37,8 +37,10 @@ class MlpParams(ComponentParams):
     @field_validator("hidden_dims")
     @classmethod
     def _positive_dims(cls, v: list[int]) -> list[int]:
-        if any(d < 1 for d in v):
-            raise ValueError("hidden_dims entries must be positive widths")
+        if len(v) > 64 or any(not 1 <= d <= MAX_WIDTH for d in v):
+            raise ValueError(
+                f"hidden_dims entries must be positive widths, at most {MAX_WIDTH}, and at most 64 layers"
+            )
         return v
 
 
