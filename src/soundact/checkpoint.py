@@ -14,7 +14,7 @@ import operator
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from safetensors import SafetensorError
@@ -22,6 +22,9 @@ from safetensors.torch import load_file, save_file
 
 from .errors import SoundactError, TrainingError
 from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
+
+if TYPE_CHECKING:
+    from .policy import SoundActPolicy  # imported at run time only where it is built (load_policy)
 
 MODEL_FILE = "model.safetensors"
 STATE_FILE = "train_state.pt"
@@ -57,7 +60,7 @@ def remove_stale_temps(run_dir: str | Path) -> list[Path]:
     return stale
 
 
-def save_policy(path: str | Path, policy: torch.nn.Module, extra: dict[str, Any] | None = None) -> Path:
+def save_policy(path: str | Path, policy: SoundActPolicy, extra: dict[str, Any] | None = None) -> Path:
     """Write ``policy``'s weights and resolved spec to ``path`` (a .safetensors file) atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,8 @@ class Normalizer(nn.Module):
     the same dims loads a fitted one's state dict.
     """
 
+    fitted: torch.Tensor  # a buffer (register_buffer): declared so type checkers know it is a tensor
+
     def __init__(self, dims: Mapping[str, int] | None = None, *, eps: float = 1e-4):
         super().__init__()
         dims = dict(dims) if dims is not None else {"state": 4, "action": 3}

@@ -123,7 +123,7 @@ class Registry:
     def __contains__(self, name: str) -> bool:
         return bool(self._claims(name))
 
-    def get(self, name: str) -> type:
+    def get(self, name: str) -> type[Any]:  # type[Any]: a component's own attributes (Params, ...) are known
         """The component class registered as ``name``."""
         if name in self._loaded:
             return self._loaded[name]
@@ -203,5 +203,5 @@ def registry(kind: str) -> Registry:
         raise RegistryError(f"unknown component kind {kind!r}; kinds: {', '.join(KINDS)}") from None
 
 
-def get_component(kind: str, name: str) -> type:
+def get_component(kind: str, name: str) -> type[Any]:
     return registry(kind).get(name)

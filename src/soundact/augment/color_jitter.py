@@ -86,7 +86,7 @@ class ColorJitter(Augmentation):
         out["hue"] = p.hue * (2.0 * u() - 1.0)
         return out
 
-    def apply(self, x: torch.Tensor, f: dict[str, torch.Tensor]) -> torch.Tensor:
+    def apply(self, x: torch.Tensor, f: dict[str, torch.Tensor]) -> torch.Tensor:  # type: ignore[override]  # shadows nn.Module.apply(fn) on purpose: the augmentations' common name
         """Jitter ``x`` [B, T, 3, H, W] with given per-sample draws (see :meth:`factors`)."""
         p: ColorJitterParams = self.params  # type: ignore[assignment]
 

@@ -102,15 +102,16 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
     parts: list[PartTiming] = []
     with torch.no_grad(), _autocast(precision):
         tokens = []
-        if policy.vision is not None:
+        vision, audio = policy.vision, policy.audio  # bound here, so the lambdas see them checked
+        if vision is not None:
             images = obs["image"].float() / 255.0
-            run = lambda: policy.vision(images)  # noqa: E731
-            gf, mb = _flops(run), _param_mb(policy.vision)
+            run = lambda: vision(images)  # noqa: E731
+            gf, mb = _flops(run), _param_mb(vision)
             parts.append(PartTiming("vision", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
             tokens.append(run())
-        if policy.audio is not None:
-            run = lambda: policy.audio(obs["audio"])  # noqa: E731
-            gf, mb = _flops(run), _param_mb(policy.audio)
+        if audio is not None:
+            run = lambda: audio(obs["audio"])  # noqa: E731
+            gf, mb = _flops(run), _param_mb(audio)
             parts.append(PartTiming("audio", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
             tokens.append(run())
         joined = torch.cat(tokens, dim=1)

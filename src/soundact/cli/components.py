@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 import json
+from typing import Any, TypeGuard
 
 from pydantic import BaseModel
 
 from ..registry import KINDS, RegistryError, registry
 
 
-def _is_model(ann) -> bool:
+def _is_model(ann) -> TypeGuard[type[BaseModel]]:
     return isinstance(ann, type) and issubclass(ann, BaseModel)
 
 
 def param_rows(model: type[BaseModel], prefix: str = "") -> list[tuple[str, str, str, str]]:
     """(dotted name, type, default, description) for every field, nested models flattened."""
-    rows = []
+    rows: list[tuple[str, str, str, str]] = []
     for name, info in model.model_fields.items():
         ann = info.annotation
         if _is_model(ann):
@@ -33,7 +34,7 @@ def describe_all(kinds: list[str]) -> list[dict]:
     for kind in kinds:
         reg = registry(kind)
         for r in reg.registrations():
-            entry = {"kind": kind, "name": r.name, "origin": r.origin, "target": r.target}
+            entry: dict[str, Any] = {"kind": kind, "name": r.name, "origin": r.origin, "target": r.target}
             try:
                 cls = reg.get(r.name)
                 entry["params"] = [dict(zip(("name", "type", "default", "description"), row))

@@ -50,11 +50,11 @@ def _record(args) -> int:
                                     max_steps=args.max_steps, seed=args.seed, discard_partial=args.discard_partial,
                                     prompt=None if args.no_prompt else _prompt)
     except BaseException as exc:
-        res = getattr(exc, "record_result", None)
-        if res is not None:
-            kept = f"{len(res.saved)} finished episode(s) kept in {args.out}"
-            kept += "; the interrupted one " + (f"saved as partial (episode {res.partial})" if res.partial is not None
-                                                else "discarded")
+        kept_so_far = getattr(exc, "record_result", None)
+        if kept_so_far is not None:
+            kept = f"{len(kept_so_far.saved)} finished episode(s) kept in {args.out}"
+            kept += "; the interrupted one " + (f"saved as partial (episode {kept_so_far.partial})"
+                                                if kept_so_far.partial is not None else "discarded")
             import sys
 
             print(kept, file=sys.stderr)

@@ -196,7 +196,15 @@ class EpisodeStore:
             raise DatasetError(
                 f"{p}: dataset format version {attrs.get('version')!r} is not supported (this soundact reads version {VERSION})"
             )
-        return cls(p, group, mode)
+        try:
+            return cls(p, group, mode)
+        except DatasetError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - zarr raises many kinds for a damaged array's metadata
+            raise DatasetError(
+                f"{p}: cannot be read as a soundact dataset: an array's or group's metadata (zarr.json) is damaged "
+                f"({type(exc).__name__}: {exc})"
+            ) from None
 
     # -- reading ------------------------------------------------------------------------------------
     def _load(self) -> None:
@@ -209,6 +217,11 @@ class EpisodeStore:
         for key in _REQUIRED_META:
             if key not in meta:
                 raise DatasetError(f"{p}: meta lacks {key!r}")
+            v = meta[key]  # checked as create() checks them: the rates are read as numbers everywhere
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise DatasetError(f"{p}: meta[{key!r}] must be a positive number, got {v!r}")
+        if meta["audio_rate"] != int(meta["audio_rate"]):
+            raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
         self._meta = meta
         ends = self._read_ends("episode_ends")
         audio_ends = self._read_ends("audio_episode_ends")
@@ -223,10 +236,10 @@ class EpisodeStore:
         if n_ep and not (audio_ends[0] >= 0 and np.all(np.diff(audio_ends) >= 0)):
             raise DatasetError(f"{p}: meta/audio_episode_ends is not non-decreasing: {audio_ends.tolist()}")
         info = g["meta"].attrs.get("episode_info", [])
-        if not isinstance(info, list) or len(info) < n_ep:
+        if not isinstance(info, list) or len(info) < n_ep or not all(isinstance(x, dict) for x in info[:n_ep]):
             raise DatasetError(
                 f"{p}: meta attribute episode_info has {len(info) if isinstance(info, list) else 'no'} entries "
-                f"for {n_ep} episodes"
+                f"for {n_ep} episodes (one mapping per episode), got {info!r:.80}"
             )
         self._ends = ends
         self._audio_ends = audio_ends
@@ -661,7 +674,7 @@ def _float_array(x: Any, name: str, where: str, ndim: int, dtype: type) -> np.nd
     if arr.size and not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0].tolist()
         raise DatasetError(f"{where}: {name} has a non-finite value {arr[tuple(bad)]} at index {bad}")
-    out = arr.astype(dtype, copy=False)
+    out: np.ndarray = arr.astype(dtype, copy=False)
     if dtype == np.float32 and out.size and not np.all(np.isfinite(out)):
         raise DatasetError(f"{where}: {name} overflows float32")
     return out
@@ -738,6 +751,7 @@ def _chunks_over(arr: Any, extent: int, axis: str):
 
 
 def _create_data_arrays(group: Any, sh: _Shapes) -> dict[str, Any]:
+    assert sh.image_shape is not None  # the caller checked sh.complete
     h, w = sh.image_shape
     frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
     specs = {

@@ -162,6 +162,7 @@ class ObservationWindows(Dataset):
         p = st.path
         if st.num_episodes == 0:
             raise DatasetError(f"{p}: the dataset has no episodes")
+        assert st.audio_channels is not None and st.state_dim is not None  # a store with episodes knows its shapes
         if st.audio_channels < obs.audio_channels:
             raise DatasetError(
                 f"{p}: the spec asks for {obs.audio_channels} audio channels but the dataset has {st.audio_channels}"

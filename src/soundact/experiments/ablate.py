@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..checkpoint import load_policy
-from ..specs import BUILTIN_SPECS, load_spec
+from ..specs import BUILTIN_SPECS, PolicySpec, load_spec
 from ..train.trainer import train
 from .claims import Counts, verdicts, write_verdicts
 from .evaluate import evaluate
@@ -74,7 +74,8 @@ def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = 
     with scenario seeds outside ``exclude`` (the dataset's)."""
     from ..sim.scenarios import sample_training_scenario
 
-    out, s = [], FRESH_FIRST_SEED + training_seed * FRESH_SEED_STRIDE
+    out: list = []
+    s = FRESH_FIRST_SEED + training_seed * FRESH_SEED_STRIDE
     while len(out) < n:
         if s not in exclude:
             side = ("left", "right")[len(out) % 2]
@@ -99,7 +100,7 @@ class MatrixTask:
 
     spec_name: str
     seed: int
-    spec: object  # the resolved PolicySpec, training.seed set
+    spec: PolicySpec  # resolved, training.seed set
     data: str
     run_dir: str
     jobs: tuple[EvalJob, ...]
@@ -248,8 +249,8 @@ def _table_row(r: Row, per_seed: list[list[tuple[bool, bool, str, bool]]], steps
     pooled = [e for eps in per_seed for e in eps]
     n = len(pooled)
     sr_k, psr_k = sum(e[0] for e in pooled), sum(e[1] for e in pooled)
-    sr = [np.mean([e[0] for e in eps]) for eps in per_seed]
-    psr = [np.mean([e[1] for e in eps]) for eps in per_seed]
+    sr = [float(np.mean([e[0] for e in eps])) for eps in per_seed]
+    psr = [float(np.mean([e[1] for e in eps])) for eps in per_seed]
     fixed = [np.mean([e[0] for e in eps if not e[3]]) for eps in per_seed]
     sr_lo, sr_hi = wilson(sr_k, n)
     psr_lo, psr_hi = wilson(psr_k, n)

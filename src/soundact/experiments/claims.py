@@ -85,6 +85,7 @@ def verdict(claim: Claim, cells: Mapping[tuple[str, str], Counts]) -> dict:
         ib = (claim.right, claim.right)
         row["right"] = f"{claim.right:.2f}"
     else:
+        assert b is not None  # the early return above
         ib = wilson(b.k(claim.metric), b.n)
         row["right"] = _describe(claim.right, b.k(claim.metric), b.n, ib)
     return {**row, "verdict": compare(ia, ib)}

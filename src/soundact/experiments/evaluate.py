@@ -12,6 +12,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -72,7 +73,16 @@ def block_levels_db(block: np.ndarray) -> np.ndarray:
     return np.maximum(20 * np.log10(np.maximum(rms, 1e-12)), METER_FLOOR_DB)
 
 
-def draw_meters(frame: np.ndarray, levels_db: Sequence[float]) -> np.ndarray:
+def _pyav() -> Any:
+    """PyAV, or None where it is not installed (it comes with the bridges extra)."""
+    try:
+        import av
+    except ImportError:
+        return None
+    return av
+
+
+def draw_meters(frame: np.ndarray, levels_db: Sequence[float] | np.ndarray) -> np.ndarray:
     """The frame scaled up (nearest) with a panel of one vertical level bar per channel on its right
     (L, R: green, yellow above -12 dBFS, red above -3), marked every 12 dB; even sizes, as H.264 needs."""
     from PIL import Image, ImageDraw
@@ -121,10 +131,7 @@ def save_video(
         raise ValueError(f"no frames to save in {path}")
     if audio is not None and len(audio) != len(frames):
         raise ValueError(f"{len(frames)} frames but {len(audio)} audio blocks: one block per frame")
-    try:
-        import av
-    except ImportError:
-        av = None
+    av = _pyav()
     if path.suffix.lower() == ".gif" or av is None:
         if av is None and path.suffix.lower() != ".gif":
             path = path.with_suffix(".gif")
@@ -211,7 +218,7 @@ def evaluate(
     scenarios = scenario_set(setting) if scenarios is None else list(scenarios)
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
-    env_kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    env_kwargs: dict[str, Any] = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
     choice = inference_precision(policy.spec.training.precision, device, precision)
     log.info("eval %s: %s", setting, choice.describe())
     env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size, **env_kwargs)
@@ -224,7 +231,7 @@ def evaluate(
             runner.reset()
             # the video: each frame with the audio block the policy heard with it
             frames = [obs["image"]] if (video and i == 0) else None
-            sound = [obs["audio"]] if frames is not None else None
+            sound = [obs["audio"]] if frames is not None else []
             steps, done = 0, False
             while not done:
                 obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
@@ -235,7 +242,7 @@ def evaluate(
                     sound.append(obs["audio"])
             report.episodes.append(EpisodeOutcome(_scenario_label(sc), int(sc.seed), bool(info["success"]),
                                                   bool(info["precise_success"]), steps))
-            if frames is not None:
+            if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)
     finally:

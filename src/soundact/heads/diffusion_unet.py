@@ -83,7 +83,7 @@ class DiffusionUnetParams(ComponentParams):
         return v
 
     @model_validator(mode="after")
-    def _consistent(self) -> "DiffusionUnetParams":
+    def _consistent(self) -> DiffusionUnetParams:
         bad = [d for d in self.down_dims if d % self.n_groups]
         if bad:
             raise ValueError(

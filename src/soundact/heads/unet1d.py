@@ -19,6 +19,7 @@ so any horizon works (the paper's 16 with three levels needs no padding).
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -161,10 +162,10 @@ class ConditionalUnet1D(nn.Module):
     def film_blocks(self) -> list[FiLMResidualBlock]:
         """Every FiLM block in the order :meth:`forward` calls them."""
         out: list[FiLMResidualBlock] = []
-        for res1, res2, _ in self.down:
+        for res1, res2, _ in map(_level, self.down):
             out += [res1, res2]
-        out += list(self.mid)
-        for res1, res2, _ in self.up:
+        out += [cast(FiLMResidualBlock, block) for block in self.mid]
+        for res1, res2, _ in map(_level, self.up):
             out += [res1, res2]
         return out
 
@@ -183,11 +184,13 @@ class ConditionalUnet1D(nn.Module):
         if not torch.is_autocast_enabled(emb.device.type):
             emb = emb.to(layers[0].weight.dtype)  # outside autocast, the dtype the module was cast to
         step_act = F.mish(layers(emb))  # [S, step_dim]
-        cond_act = F.mish(cond.to(step_act.dtype)) if self.cond_dim else None
+        if self.cond_dim and cond is None:
+            raise ValueError(f"expected cond of shape [B, {self.cond_dim}], got None")
+        cond_act = F.mish(cond.to(step_act.dtype)) if cond is not None and self.cond_dim else None
         n_step = step_act.shape[1]
         per_block = []
         for block in self.film_blocks():
-            linear = block.film[1]
+            linear = cast(nn.Linear, block.film[1])
             w = linear.weight
             by_step = F.linear(step_act, w[:, :n_step].to(step_act.dtype))  # [S, 2*out]
             by_cond = linear.bias if cond_act is None else F.linear(cond_act, w[:, n_step:].to(cond_act.dtype), linear.bias)
@@ -232,14 +235,20 @@ class ConditionalUnet1D(nn.Module):
             h = F.pad(h, (0, pad))
 
         skips = []
-        for res1, res2, down in self.down:
+        for res1, res2, down in map(_level, self.down):
             h = res(res2, res(res1, h))
             skips.append(h)
             h = down(h)
         for block in self.mid:
-            h = res(block, h)
-        for res1, res2, up in self.up:
+            h = res(cast(FiLMResidualBlock, block), h)
+        for res1, res2, up in map(_level, self.up):
             h = torch.cat([h, skips.pop()], dim=1)
             h = up(res(res2, res(res1, h)))
         h = self.final(h)
         return h[..., :horizon].transpose(1, 2)
+
+
+def _level(m: nn.Module) -> tuple[FiLMResidualBlock, FiLMResidualBlock, nn.Module]:
+    """One level of the down or up path (a ModuleList): its two FiLM blocks and its resampling layer, typed."""
+    res1, res2, resample = cast(nn.ModuleList, m)
+    return cast(FiLMResidualBlock, res1), cast(FiLMResidualBlock, res2), resample

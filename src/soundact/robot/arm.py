@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -39,7 +39,7 @@ class ArmState:
     def vector(self, dim: int) -> np.ndarray:
         """The policy's state: position (3), + gripper (4), position + quaternion (7), + gripper (8), as the
         synchroniser stores it (pose then gripper)."""
-        parts = {3: [self.position], 4: [self.position, [self.gripper]]}
+        parts: dict[int, list[Any]] = {3: [self.position], 4: [self.position, [self.gripper]]}
         if self.orientation is not None:
             parts.update({7: [self.position, self.orientation], 8: [self.position, self.orientation, [self.gripper]]})
         if dim not in parts:

@@ -102,7 +102,7 @@ class FakeInputStream:
         self._rng = np.random.default_rng(device.seed)
         self.active = False
         self.closed = False
-        self._t_start = None
+        self._t_start = 0.0  # set by start(); nothing is delivered before
         self._sent = 0
 
     @property

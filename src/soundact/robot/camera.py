@@ -14,7 +14,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -43,6 +43,16 @@ class _ThreadedCamera:
         self._error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    # the driver's part, defined by each subclass
+    def _open(self) -> None:
+        raise NotImplementedError
+
+    def _grab(self) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        raise NotImplementedError
 
     def start(self) -> None:
         self._open()
@@ -82,7 +92,7 @@ class OpenCVCamera(_ThreadedCamera):
     def __init__(self, cfg, clock: Callable[[], float] = time.monotonic, where: str = "rig"):
         super().__init__(f"opencv:{cfg.device}", cfg.timeout_s, clock)
         self.cfg, self.where = cfg, where
-        self._cap = None
+        self._cap: Any = None  # cv2.VideoCapture once opened
 
     def _open(self) -> None:
         try:
@@ -117,7 +127,7 @@ class RealSenseCamera(_ThreadedCamera):
     def __init__(self, cfg, clock: Callable[[], float] = time.monotonic, where: str = "rig"):
         super().__init__(f"realsense:{cfg.device or 'default'}", cfg.timeout_s, clock)
         self.cfg, self.where = cfg, where
-        self._pipe = None
+        self._pipe: Any = None  # rs.pipeline once opened
 
     def _open(self) -> None:
         try:

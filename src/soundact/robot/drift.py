@@ -41,9 +41,10 @@ class ClockModel:
         self._sums = np.zeros(5)  # n, i, t, ii, it over the window
         self._adds = 0
         self.rate = self.nominal
-        self._t0 = None  # host time of index 0
+        self._t0: float | None = None  # host time of index 0
 
     def _term(self, i: float, t: float) -> np.ndarray:
+        assert self._anchor is not None  # set by the first add()
         di, dt = i - self._anchor[0], t - self._anchor[1]
         return np.array([1.0, di, dt, di * di, di * dt])
 

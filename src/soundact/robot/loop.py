@@ -19,25 +19,30 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .arm import SafeArm
+from .arm import ArmState, SafeArm
 from .clock import RealClock, SimClock
 from .errors import DeviceError, NotReady, RigError
 from .rig import latencies, rig_source, sync_config, workspace_box
 from .streams import LiveStreams
+
+if TYPE_CHECKING:
+    from ..experiments.evaluate import EvalReport
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class RigDevices:
-    camera: object
-    audio: object
+    # duck-typed devices: a real or fake camera, capture and clock (see camera.py, audio.py)
+    camera: Any
+    audio: Any
     arm: SafeArm
-    clock: object
-    sim: object | None = None  # the SimArm of a sim rig
+    clock: Any
+    sim: Any = None  # the SimArm of a sim rig, None for a real one
     pump: Callable[[], None] | None = None  # advances fake devices (tests), called while waiting
 
 
@@ -147,8 +152,8 @@ def _check_action_dim(dim: int) -> None:
 @dataclass
 class RunResult:
     episodes: list[dict] = field(default_factory=list)
-    report: object | None = None  # an EvalReport for a sim rig
-    stats: LoopStats | None = None
+    report: EvalReport | None = None  # for a sim rig
+    stats: LoopStats = field(default_factory=LoopStats)
     runner_stats: list = field(default_factory=list)
     clamped: int = 0  # commands SafeArm clamped
 
@@ -191,7 +196,7 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
         max_steps = max_steps or int(60 * rate)
     choice = inference_precision(spec.training.precision, device, precision)
     cls = AsyncPolicyRunner if use_async else PolicyRunner
-    kwargs = {"control_rate": rate} if use_async else {}
+    kwargs: dict[str, Any] = {"control_rate": rate} if use_async else {}
     runner = cls(policy, audio_rate=dev.audio.rate, device=device, autocast_bf16=choice.bf16, **kwargs)
     loop = ControlLoop(dev, rate=rate, state_dim=spec.observation.state_dim, latency=latencies(rig),
                        startup_timeout_s=getattr(rig, "startup_timeout_s", 5.0))
@@ -208,8 +213,9 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
                 prompt(i)
             steps = loop.episode(act, max_steps)
             dev.arm.stop()  # at rest between episodes
-            outcome = {"episode": i, "steps": steps}
+            outcome: dict[str, Any] = {"episode": i, "steps": steps}
             if dev.sim is not None:
+                assert report is not None  # a sim rig's run has its report
                 sc = plan.scenario(i)
                 info = dev.sim.info
                 outcome.update(scenario=_scenario_label(sc), seed=int(sc.seed), success=bool(info["success"]),
@@ -244,7 +250,7 @@ class EpisodeRecorder:
     def clear(self) -> None:
         self.frames: list[tuple[float, np.ndarray]] = []
         self.blocks: list[tuple[float, np.ndarray]] = []
-        self.poses: list[tuple[float, object]] = []
+        self.poses: list[tuple[float, ArmState]] = []
 
     def frame(self, t, image) -> None:
         self.frames.append((t, np.asarray(image)))
@@ -266,9 +272,9 @@ class EpisodeRecorder:
             raise SyncError("nothing recorded yet")
         ts = np.array([t for t, _ in self.poses])
         quat = self.poses[0][1].orientation is not None
-        pose = np.stack([np.concatenate([p.position, p.orientation]) if quat else np.asarray(p.position, float)
+        pose = np.stack([np.concatenate([p.position, p.orientation]) if quat else np.asarray(p.position, np.float64)
                          for _, p in self.poses])
-        grip = np.array([p.gripper for _, p in self.poses], float)
+        grip = np.array([p.gripper for _, p in self.poses], np.float64)
         return synchronize(
             video=Stream(np.array([t for t, _ in self.frames]), np.stack([f for _, f in self.frames])),
             audio=AudioBlocks(np.array([t for t, _ in self.blocks]), [b for _, b in self.blocks], int(rate)),
@@ -358,6 +364,7 @@ def record_demonstrations(rig, out, *, episodes: int = 1, scripted: bool = False
             rec.clear()
             info = {"rig": rig.name, "partial": False}
             if dev.sim is not None:
+                assert plan is not None  # a sim rig's episodes come from its plan
                 sc = plan.scenario(i)
                 dev.sim.begin(sc)
                 info.update(seed=int(sc.seed), scenario=sc.name or str(sc.seed), clock_side=sc.clock_side)
@@ -388,7 +395,7 @@ def record_demonstrations(rig, out, *, episodes: int = 1, scripted: bool = False
             except SyncError as sync_exc:
                 result.discarded = True
                 log.warning("episode %d discarded: too little recorded to synchronise (%s)", i, sync_exc)
-        exc.record_result = result  # what was kept, for the caller that catches
+        exc.record_result = result  # type: ignore[attr-defined]  # what was kept, for the caller that catches (any exception, Ctrl-C too)
         raise
     finally:
         loop.streams.close()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 import yaml
@@ -25,7 +25,10 @@ from ..data.sync import SyncConfig
 from .errors import RigError
 
 # the synchroniser's config, validated with unknown fields refused
-_SyncModel = pydantic_dataclass(config=ConfigDict(extra="forbid"))(SyncConfig)
+if TYPE_CHECKING:
+    _SyncModel = SyncConfig  # the same fields, to a type checker
+else:
+    _SyncModel = pydantic_dataclass(config=ConfigDict(extra="forbid"))(SyncConfig)
 STREAMS = ("video", "audio", "pose", "gripper")
 
 
@@ -178,7 +181,8 @@ def parse_rig(data, where: str = "rig") -> Rig:
     if not isinstance(data, dict):
         raise RigError(f"{where}: a rig file must be a mapping with 'kind: real' or 'kind: sim', got {type(data).__name__}")
     kind = data.get("kind", "real")
-    model = {"real": RealRig, "sim": SimRig}.get(kind)
+    models: dict[str, type[RealRig] | type[SimRig]] = {"real": RealRig, "sim": SimRig}
+    model = models.get(kind)
     if model is None:
         raise RigError(f"{where}: kind: expected 'real' or 'sim', got {kind!r}")
     try:

@@ -127,7 +127,7 @@ class LiveStreams:
             ps.popleft()
         return state
 
-    def _audio(self, t_ref: float) -> np.ndarray:
+    def _audio(self, t_ref: float) -> tuple[np.ndarray, int]:
         s = self.sound
         if not s.clock.ready:
             raise NotReady("no audio yet")

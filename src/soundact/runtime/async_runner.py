@@ -73,7 +73,7 @@ class AsyncPolicyRunner(PolicyRunner):
     def _drain(self) -> None:
         """Wait for an in-flight forward and forget it (it must not touch the next episode's generator)."""
         pending = getattr(self, "_pending", None)
-        self._pending = None
+        self._pending: _Pending | None = None
         if pending is not None:
             try:
                 pending.future.result()
@@ -120,6 +120,7 @@ class AsyncPolicyRunner(PolicyRunner):
     def _integrate(self, step: int) -> None:
         """Take the pending chunk (waiting for it if need be); its steps before ``step`` are dropped."""
         pending, self._pending = self._pending, None
+        assert pending is not None  # called only while a request is in flight
         chunk, t_ready = pending.future.result()  # re-raises the worker's error here, in the control loop
         m = step - pending.step
         rec = ChunkRecord(index=len(self.records), requested_at_step=pending.step,
@@ -137,6 +138,8 @@ class AsyncPolicyRunner(PolicyRunner):
     def predict_chunk(self) -> np.ndarray:
         """A chunk for the current history, predicted in the worker thread (waits for it)."""
         self._drain()
+        if self._executor is None:
+            raise RuntimeError("AsyncPolicyRunner was closed; build a new one")
         t0 = time.perf_counter()
         chunk, t_ready = self._executor.submit(self._work, self.snapshot()).result()
         self.records.append(ChunkRecord(index=len(self.records), requested_at_step=max(self.steps - 1, 0),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import platform
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,7 @@ def run(steps: int = 200, resets: int = 3, repeats: int = 3, configs=CONFIGS, lo
     rows = []
     for label, rs in runs.items():
         sps = [r["steps_per_s"] for r in rs]
-        row = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        row: dict[str, Any] = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
         row.update(label=label, min=min(sps), max=max(sps), repeats=len(rs))
         rows.append(row)
     return rows

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -87,7 +88,7 @@ def record_episode(env: RingOffEnv, expert: ScriptedExpert, seed: int, setting: 
         "scenario": scenario.name or str(scenario.seed),
         "clock_xy": [float(v) for v in scenario.clock_xy],
         "clock_side": scenario.clock_side,
-        "clock_onset_step": int(env.unwrapped.clock_onset_step),
+        "clock_onset_step": int(cast(RingOffEnv, env.unwrapped).clock_onset_step),
         "ee_start": [float(v) for v in scenario.ee_start],
         "success": bool(info["success"]),
         "precise_success": bool(info["precise_success"]),

@@ -184,7 +184,7 @@ class RingOffEnv(gym.Env):
         owner = self._obstacles.owner[k] if (pressed and k >= 0) else (scene.TABLE if pressed else None)
         success = pressed and owner == scene.CLOCK
         precise = success and bool(np.all(np.abs(self._tip[:2] - np.asarray(self.scenario.clock_xy)) <= scene.TAG_HALF[:2]))
-        if pressed:
+        if pressed and owner is not None:  # a press always has an owner (the table at least)
             self._presses.append(owner)
         self._scene.set_tip(self._tip)
         audio = self._audio_step(tip_before, mute_clock=success)

@@ -179,7 +179,8 @@ def sample_training_scenario(seed: int, side: str | None = None, region=None) ->
     rng = _rng(seed)
     side = side or SIDES[int(rng.integers(0, 2))]
     region = check_region(region) if region is not None else (CLOCK_REGION_X, CLOCK_REGION_ABS_Y)
-    start = tuple(float(v) for v in np.asarray(EE_START) + [rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), 0.0])
+    x, y, z = (float(v) for v in np.asarray(EE_START) + [rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), 0.0])
+    start = (x, y, z)
     return Scenario(int(seed), "in_distribution", _clock_xy(rng, side, region), start, clock_level_db=_level(rng))
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -297,7 +298,7 @@ class Scene:
         self._clutter_cyls = [
             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"clutter_cyl{i}") for i in range(N_CLUTTER_CYLINDERS)
         ]
-        self._renderers: dict[tuple[int, int], object] = {}
+        self._renderers: dict[tuple[int, int], Any] = {}  # mujoco.Renderer (mujoco has no type information)
 
     def configure(self, clock_xy, decoy_xy=None, clutter=()) -> None:
         """Place the clock, the decoy and the clutter objects for an episode (unused slots go under the floor)."""

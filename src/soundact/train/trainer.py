@@ -202,7 +202,11 @@ class Trainer:
         self.steps_done = 0
         self.last_loss = float("nan")
         self.last_val: float | None = None
-        self._log_fh = self._csv = self._tb = self._bar = None
+        # the CSV file and writer, TensorBoard's writer, the progress bar: opened by _open_logs()
+        self._log_fh: Any = None
+        self._csv: Any = None
+        self._tb: Any = None
+        self._bar: Any = None
 
     # -- setup ---------------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -269,7 +273,7 @@ class Trainer:
                 clear_run_dir(self.run_dir, (METRICS_FILE, PLOT_FILE))
             (self.run_dir / SPEC_FILE).write_text(dump_spec(spec))
 
-        self.model = self.policy
+        self.model: torch.nn.Module = self.policy  # the DDP wrapper under torchrun
         if self.distributed:
             self.model = torch.nn.parallel.DistributedDataParallel(
                 self.policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
@@ -353,7 +357,7 @@ class Trainer:
         try:
             with torch.random.fork_rng(devices=devices):
                 torch.manual_seed(VAL_SEED)
-                total = n = 0
+                total, n = 0.0, 0
                 for batch in self.val_batches:
                     with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.use_bf16):
                         loss = policy(batch)
@@ -368,7 +372,7 @@ class Trainer:
     def checkpoint(self) -> None:
         """Training state, then the EMA policy, each written atomically (a kill leaves the previous file)."""
         rng = rng_state(self.dev)
-        ranks = None
+        ranks: list[Any] | None = None
         if self.distributed:  # every process's generators, so each resumes its own
             ranks = [None] * self.world
             torch.distributed.all_gather_object(ranks, rng)

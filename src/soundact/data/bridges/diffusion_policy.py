@@ -76,7 +76,9 @@ def export_diffusion_policy(
     out = Path(out)
     if not store.num_episodes:
         raise BridgeError(f"{store.path}: the store has no episodes to export")
-    channels = store.audio_channels
+    channels, image_shape, state_dim, action_dim = store.audio_channels, store.image_shape, store.state_dim, store.action_dim
+    # a store with episodes knows its shapes
+    assert channels is not None and image_shape is not None and state_dim is not None and action_dim is not None
     keys = [image_key, state_key, action_key, "timestamp"] + [f"{audio_prefix}{c}" for c in range(channels)]
     if len(set(keys)) != len(keys) or not all(keys) or any("/" in k for k in keys):
         raise BridgeError(f"array names must be distinct, non-empty and without '/': got {keys}")
@@ -94,7 +96,7 @@ def export_diffusion_policy(
         raise BridgeError(f"{out}: exists and is not a replay buffer (no .zgroup and meta/episode_ends); refusing to replace it")
     store.verify(decode=False)  # a missing chunk would read as black frames or silence
 
-    h, w = store.image_shape
+    h, w = image_shape
     k = samples_per_step
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -102,10 +104,10 @@ def export_diffusion_policy(
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
         data, meta = root.create_group("data"), root.create_group("meta")
         frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
-        specs = {
+        specs: dict[str, tuple[tuple[int, ...], tuple[int, ...], str]] = {
             image_key: ((0, h, w, 3), (frames, h, w, 3), "uint8"),
-            state_key: ((0, store.state_dim), (_LOWDIM_CHUNK, store.state_dim), "float32"),
-            action_key: ((0, store.action_dim), (_LOWDIM_CHUNK, store.action_dim), "float32"),
+            state_key: ((0, state_dim), (_LOWDIM_CHUNK, state_dim), "float32"),
+            action_key: ((0, action_dim), (_LOWDIM_CHUNK, action_dim), "float32"),
             "timestamp": ((0,), (_LOWDIM_CHUNK,), "float64"),
         }
         mic_chunk = max(1, _IMAGE_CHUNK_BYTES // (4 * k))

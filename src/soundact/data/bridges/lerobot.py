@@ -540,6 +540,7 @@ def export_lerobot(
         log.warning("control rate %s Hz is not a whole number; LeRobot expects an integer fps", fps)
     meta = store.meta
     task = task or meta.get("task") or store.path.stem
+    assert store.image_shape is not None  # a store with episodes knows its shapes
     h, w = store.image_shape
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -650,7 +651,7 @@ def _write_episodes(store, root, image_key, state_key, action_key, video, codec,
                 data_writer = pq.ParquetWriter(path, table.schema, compression="snappy")
             data_writer.write_table(table)  # one row group per episode
             data_bytes += table.nbytes
-            row = {"episode_index": e, "tasks": None, "length": t, "data/chunk_index": data_at[0],
+            row: dict[str, Any] = {"episode_index": e, "tasks": None, "length": t, "data/chunk_index": data_at[0],
                    "data/file_index": data_at[1], "dataset_from_index": offset, "dataset_to_index": offset + t}
 
             if video:

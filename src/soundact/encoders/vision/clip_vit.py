@@ -24,13 +24,13 @@ import contextlib
 import logging
 import re
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, cast
 
 import timm
 import torch
 from pydantic import Field
 from timm.layers import resample_abs_pos_embed
-from timm.models.vision_transformer import checkpoint_filter_fn
+from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
 from torch import nn
 
 from ...specs import ComponentParams
@@ -149,7 +149,7 @@ def _check_activation(label: str, quick: bool, name: str, file: Path) -> None:
 
 
 def _timm_vit(name: str, image_size: int, quick: bool, weights: str | None) -> nn.Module:
-    extra = {"act_layer": "quick_gelu"} if quick else {}  # what timm's *_clip_quickgelu_* models set
+    extra: dict[str, Any] = {"act_layer": "quick_gelu"} if quick else {}  # what timm's *_clip_quickgelu_* models set
     try:
         vit = timm.create_model(
             name, pretrained=False, num_classes=0, img_size=image_size, global_pool="token", **extra
@@ -163,7 +163,7 @@ def _timm_vit(name: str, image_size: int, quick: bool, weights: str | None) -> n
         if naming == "clip":  # timm's converter, which expects the whole model's "visual." names
             tower = {f"visual.{k}": v for k, v in tower.items()}
         # also resamples the position embeddings to this image size
-        tower = checkpoint_filter_fn(tower, vit)
+        tower = checkpoint_filter_fn(tower, cast(VisionTransformer, vit))
         load_state_checked(vit, tower, WHAT, file)
         log.info("%s: loaded weights from %s", WHAT, file)
     return vit
@@ -239,7 +239,7 @@ class ClipViTEncoder(VisionEncoder):
         self.vit = build(name, self.image_size, quick, weights)
         if params.freeze:
             self.vit.requires_grad_(False)
-        width = self.vit.num_features
+        width = cast(int, self.vit.num_features)  # timm's and open_clip's towers both set it
         self.project = nn.Identity() if width == self.out_dim else nn.Linear(width, self.out_dim)
 
     def forward(self, images):
