@@ -36,7 +36,7 @@ class PaperAttentionParams(ComponentParams):
 
 
 class PaperAttentionFusion(Fusion):
-    """The paper's layout (the Table I specs): one 2 x width token per modality (vision: the frames' [CLS] joined; audio: projected), one post-norm layer, outputs joined -> width; `attention` (ours_tokens.yaml) keeps the per-token layout."""
+    """The paper's layout (the Table I specs): one 2 x width token per modality (vision: the frames' [CLS] joined; audio: projected), one post-norm layer, outputs joined -> width; `attention` (ours_tokens.yaml) keeps the per-token layout."""  # noqa: E501 (one line: `soundact components` shows a docstring's first line)
 
     Params = PaperAttentionParams
     wants_modality_ids = True
