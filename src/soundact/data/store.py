@@ -197,15 +197,7 @@ class EpisodeStore:
                 f"{p}: dataset format version {attrs.get('version')!r} is not supported (this soundact reads version {VERSION})"
             )
         try:
-            try:
             return cls(p, group, mode)
-        except DatasetError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - zarr raises many kinds for a damaged array's metadata
-            raise DatasetError(
-                f"{p}: cannot be read as a soundact dataset: an array's or group's metadata (zarr.json) is damaged "
-                f"({type(exc).__name__}: {exc})"
-            ) from None
         except DatasetError:
             raise
         except Exception as exc:  # noqa: BLE001 - zarr raises many kinds for a damaged array's metadata
