@@ -87,7 +87,8 @@ def assert_cli_refused(argv: list[str], capsys, command: str) -> str:
     """The CLI refuses: exit 2, its first stderr line is ``soundact COMMAND: error: ...``, no traceback."""
     code, out, err = run_cli(argv, capsys)
     assert code == 2, f"soundact {' '.join(argv)}: exit {code}\n{err}"
-    assert err.startswith(f"soundact {command}: error: "), err
+    # log lines (INFO: ...) may come first; the error is one "soundact COMMAND: error: ..." line
+    assert any(line.startswith(f"soundact {command}: error: ") for line in err.splitlines()), err
     assert "Traceback" not in err + out, err
     return err
 
