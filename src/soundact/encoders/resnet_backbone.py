@@ -42,8 +42,8 @@ def _group_norm(groups: int):
 def build_resnet18(params: ResNetParams, in_chans: int) -> ResNet:
     """A pooled-feature ResNet-18 (``num_features == channels[-1]``)."""
     return ResNet(
-        BasicBlock,
-        [2, 2, 2, 2],
+        BasicBlock,  # type: ignore[arg-type]  # timm annotates the block class as an instance
+        (2, 2, 2, 2),
         num_classes=0,
         in_chans=in_chans,
         channels=tuple(params.channels),

@@ -27,6 +27,7 @@ class AttentionParams(ComponentParams):
 
 class AttentionFusion(Fusion):
     Params = AttentionParams
+    params: AttentionParams  # (the base stores any ComponentParams)
 
     def __init__(self, params: AttentionParams, **context):
         super().__init__(params, **context)

@@ -110,6 +110,7 @@ class DiffusionUnetHead(ActionHead):
     """Diffusion Policy: denoises ``[B, horizon, action_dim]`` from Gaussian noise, conditioned on ``cond``."""
 
     Params = DiffusionUnetParams
+    params: DiffusionUnetParams  # (the base stores any ComponentParams)
 
     def __init__(self, params: DiffusionUnetParams | dict, *, action_dim: int, horizon: int, cond_dim: int):
         if not isinstance(params, DiffusionUnetParams):
@@ -192,7 +193,7 @@ class DiffusionUnetHead(ActionHead):
             0, self.params.num_train_timesteps, (clean.shape[0],), generator=generator, device=gen_device
         ).to(device)
         with torch.autocast(device_type=device.type, enabled=False):
-            noisy = self._train_scheduler.add_noise(clean, noise, steps)
+            noisy = self._train_scheduler.add_noise(clean, noise, steps)  # type: ignore[attr-defined]  # diffusers' exported name resolves to a placeholder class for type checkers
         pred = self.unet(noisy, steps, cond)
         target = noise if self.params.prediction_type == "epsilon" else clean
         return F.mse_loss(pred.float(), target)

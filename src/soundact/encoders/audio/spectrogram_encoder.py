@@ -42,7 +42,8 @@ class SpectrogramEncoder(AudioEncoder):
         self.frontend, in_chans = self.build_frontend(params)
         self.backbone = build_resnet18(params.backbone, in_chans)
         self.project = projection_mlp(self.backbone.num_features, self.out_dim, params.mlp_hidden)
-        pool = tuple(params.input_pool)
+        pool_h, pool_w = params.input_pool
+        pool = (pool_h, pool_w)
         self.pool = nn.AvgPool2d(pool, ceil_mode=True) if pool != (1, 1) else nn.Identity()
 
     def build_frontend(self, params) -> tuple[nn.Module, int]:  # pragma: no cover - interface
