@@ -103,6 +103,8 @@ def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tens
         raise CheckpointError(
             f"{where}: its embedded spec is not valid YAML{at}: {getattr(exc, 'problem', None) or exc}"
         ) from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:  # a bad explicit scalar, deep nesting
+        raise CheckpointError(f"{where}: its embedded spec is not valid YAML: {type(exc).__name__}: {exc}") from None
     try:
         spec = resolve_spec(data, f"{path} (embedded spec)")
     except SpecError as exc:
@@ -110,7 +112,7 @@ def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tens
     _check_finite(tensors, where)
     try:
         extra = json.loads(meta.get("extra", "{}"))
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested deeper than json can read
         raise CheckpointError(f"{where}: its 'extra' metadata is not valid JSON: {exc}") from None
     if not isinstance(extra, dict):
         raise CheckpointError(f"{where}: its 'extra' metadata must be a JSON object, got {type(extra).__name__}")
@@ -148,7 +150,9 @@ def load_state_strict(policy: torch.nn.Module, tensors: dict[str, torch.Tensor],
     missing = sorted(set(own) - set(tensors))
     unexpected = sorted(set(tensors) - set(own))
     wrong = sorted(k for k in set(own) & set(tensors) if own[k].shape != tensors[k].shape)
-    if missing or unexpected or wrong:
+    # load_state_dict casts silently: integers or flags read into a float weight would load as garbage
+    kinds = sorted(k for k in set(own) & set(tensors) if _kind(own[k]) != _kind(tensors[k]))
+    if missing or unexpected or wrong or kinds:
         parts = []
         if missing:
             parts.append(f"{len(missing)} weights missing (e.g. {missing[:3]})")
@@ -158,8 +162,16 @@ def load_state_strict(policy: torch.nn.Module, tensors: dict[str, torch.Tensor],
             k = wrong[0]
             parts.append(f"{len(wrong)} with other shapes (e.g. {k}: model {list(own[k].shape)}, "
                          f"checkpoint {list(tensors[k].shape)})")
+        if kinds:
+            k = kinds[0]
+            parts.append(f"{len(kinds)} of another kind of dtype (e.g. {k}: model {own[k].dtype}, checkpoint "
+                         f"{tensors[k].dtype})")
         raise CheckpointError(f"checkpoint {where} does not match the model its spec builds: " + "; ".join(parts))
     policy.load_state_dict(tensors)
+
+
+def _kind(t: torch.Tensor) -> str:
+    return "bool" if t.dtype == torch.bool else "complex" if t.is_complex() else "float" if t.is_floating_point() else "int"
 
 
 def save_train_state(path: str | Path, state: dict[str, Any]) -> None:
