@@ -20,6 +20,7 @@ import numpy as np
 import torch
 import torchaudio
 
+from ..specs import MAX_AUDIO_CHANNELS, MAX_AUDIO_RATE, MAX_AUDIO_SECONDS
 from .errors import AudioInputError
 
 # integer PCM -> float: divide by the magnitude of the type's most negative value (offset first for uint8)
@@ -42,17 +43,24 @@ def _positive_number(name: str, value, *, whole: bool = False) -> float:
 
 def check_sample_rate(name: str, value) -> int:
     """A sample rate as an int, or an AudioInputError naming ``name``."""
-    return int(_positive_number(name, value, whole=True))
+    rate = int(_positive_number(name, value, whole=True))
+    if rate > MAX_AUDIO_RATE:  # the spec's bound: no interface records faster, and the buffer would not fit memory
+        raise AudioInputError(f"{name} must be at most {MAX_AUDIO_RATE} Hz, got {value!r}")
+    return rate
 
 
 class StereoRingBuffer:
     def __init__(self, channels: int, input_rate: int, seconds: float, output_rate: int):
         if isinstance(channels, bool) or not isinstance(channels, (int, np.integer)) or channels < 1:
             raise AudioInputError(f"audio channels must be a positive int, got {channels!r}")
+        if channels > MAX_AUDIO_CHANNELS:
+            raise AudioInputError(f"audio channels must be at most {MAX_AUDIO_CHANNELS}, got {channels!r}")
         self.channels = int(channels)
         self.input_rate = check_sample_rate("audio input rate", input_rate)
         self.output_rate = check_sample_rate("audio output rate (the policy's)", output_rate)
         self.seconds = _positive_number("audio window seconds", seconds)
+        if self.seconds > MAX_AUDIO_SECONDS:
+            raise AudioInputError(f"audio window seconds must be at most {MAX_AUDIO_SECONDS}, got {seconds!r}")
         self.capacity = int(round(self.seconds * self.input_rate))
         self.out_samples = int(round(self.seconds * self.output_rate))
         if self.capacity < 1 or self.out_samples < 1:
