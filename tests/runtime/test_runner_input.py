@@ -91,7 +91,10 @@ def test_runner_refuses_a_non_positive_audio_rate(make_policy, make_obs, rate):
 
 @pytest.mark.parametrize("n", [0, -1, 17, 2.5, True])
 def test_runner_refuses_bad_n_action_steps(make_policy, n):
-    with pytest.raises(ValueError, match="n_action_steps must be in \\[1, 16\\]"):
+    from soundact.runtime.errors import RunnerConfigError
+
+    # a SoundactError (the CLI prints it in one line), still a ValueError for older handlers
+    with pytest.raises(RunnerConfigError, match="n_action_steps must be in \\[1, 16\\]"):
         PolicyRunner(make_policy(), n_action_steps=n)
 
 
@@ -141,3 +144,4 @@ def test_a_chunk_of_the_wrong_shape_is_refused(make_policy, make_obs, monkeypatc
     monkeypatch.setattr(policy, "predict_action_chunk", lambda obs, generator=None: torch.zeros(1, 16, 2))
     with pytest.raises(UnsafeActionError, match="predicted shape \\[16, 2\\], expected \\[16, 3\\]"):
         PolicyRunner(policy).select_action(make_obs(0))
+

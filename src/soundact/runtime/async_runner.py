@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import RunnerConfigError
 from .runner import ChunkRecord, PolicyRunner
 
 
@@ -56,15 +57,15 @@ class AsyncPolicyRunner(PolicyRunner):
         rate = self.obs_spec.control_rate if control_rate is None else control_rate
         if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) \
                 or not math.isfinite(rate) or rate <= 0:
-            raise ValueError(f"control_rate must be a positive number of Hz, got {control_rate!r}")
+            raise RunnerConfigError(f"control_rate must be a positive number of Hz, got {control_rate!r}")
         self.control_rate = float(rate)
         hi = self.n_action_steps - 1
         if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, np.integer))
                                       or not 0 <= threshold <= hi):
-            raise ValueError(f"threshold must be an int in [0, n_action_steps - 1 = {hi}], got {threshold!r}")
+            raise RunnerConfigError(f"threshold must be an int in [0, n_action_steps - 1 = {hi}], got {threshold!r}")
         for name, v, lo in (("margin_steps", margin_steps, 0), ("latency_window", latency_window, 1)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+                raise RunnerConfigError(f"{name} must be an int >= {lo}, got {v!r}")
         self.fixed_threshold = None if threshold is None else int(threshold)
         self.margin_steps, self.latency_window = int(margin_steps), int(latency_window)
         self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(max_workers=1, thread_name_prefix="soundact-policy")

@@ -20,3 +20,7 @@ class UnsafeActionError(SoundactError, ValueError):
 
 
 __all__ = ["AudioInputError", "ObservationError", "UnsafeActionError"]
+
+
+class RunnerConfigError(SoundactError, ValueError):
+    """A runner set up with impossible settings (steps per chunk, control rate, threshold)."""

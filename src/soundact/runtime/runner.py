@@ -22,7 +22,7 @@ import torch
 
 from ..data.images import to_policy_images
 from .audio_buffer import StereoRingBuffer, check_sample_rate
-from .errors import ObservationError, UnsafeActionError
+from .errors import ObservationError, RunnerConfigError, UnsafeActionError
 
 
 @dataclass
@@ -92,7 +92,7 @@ class PolicyRunner:
             n_action_steps = spec.action.n_action_steps
         if isinstance(n_action_steps, bool) or not isinstance(n_action_steps, (int, np.integer)) \
                 or not 1 <= n_action_steps <= horizon:
-            raise ValueError(f"n_action_steps must be in [1, {horizon}], got {n_action_steps!r}")
+            raise RunnerConfigError(f"n_action_steps must be in [1, {horizon}], got {n_action_steps!r}")
         self.n_action_steps = int(n_action_steps)
         self.audio = StereoRingBuffer(
             self.obs_spec.audio_channels, check_sample_rate("PolicyRunner audio_rate", audio_rate),
