@@ -194,7 +194,7 @@ def matrix_tasks(
     for spec_name, settings in needed.items():
         base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
         for seed in seeds:
-            spec = base.model_copy(update={"training": base.training.model_copy(update={"seed": seed})})
+            spec = load_spec(base, f"training.seed={seed}")  # validated and recorded like any overlay
             jobs = []
             for setting in sorted(settings):
                 jobs.append(EvalJob(setting, f"eval-{setting}.json", tuple(scenario_set(setting)[:max_episodes]), False))
