@@ -142,7 +142,10 @@ def test_sigkilled_and_resumed_training_is_bit_identical_to_an_uninterrupted_run
     Segment(dataset, reference, workers=0).finish()
 
     rng = random.Random()  # the moments are random; printed so a failure can be replayed by hand
-    targets = sorted(rng.sample(range(3, STEPS - 2), 3))
+    # one kill in each third of the run: kills closer than a checkpoint interval (plus the log row written just before
+    # a checkpoint) would all resume from the same checkpoint and test less
+    thirds = [(3, 8), (10, 15), (17, STEPS - 2)]
+    targets = [rng.randrange(lo, hi) for lo, hi in thirds]
     write_kill = rng.choice(["train_state.pt", "model.safetensors"])
     print("kill steps", targets, "and during a write of", write_kill)
     deadline = time.time() + 120
