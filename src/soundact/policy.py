@@ -7,6 +7,8 @@ lives inside the policy (so it is saved in every checkpoint), as in Diffusion Po
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import torch
 from torch import nn
 
@@ -15,10 +17,16 @@ from .normalizer import Normalizer
 from .registry import RegistryError, get_component
 from .specs import ComponentSpec, PolicySpec, SpecError, component_failure, validate_params
 
+if TYPE_CHECKING:
+    from .encoders.audio.base import AudioEncoder
+    from .encoders.vision.base import VisionEncoder
+    from .fusion.base import Fusion
+    from .heads.base import ActionHead
+
 VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
 
 
-def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> nn.Module:
+def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> Any:  # an instance of the registered class
     """Build one component; a problem with its params or sizes is a SpecError naming ``path``.
 
     The contract is a ``ValueError`` naming the field; anything else a constructor raises (a plugin's
@@ -45,6 +53,12 @@ class ObservationError(SoundactError, ValueError):
 
 
 class SoundActPolicy(nn.Module):
+    # what build_component returns for each slot (declared: nn.Module types its attributes as Tensor | Module)
+    vision: VisionEncoder | None
+    audio: AudioEncoder | None
+    fusion: Fusion
+    head: ActionHead
+
     def __init__(self, spec: PolicySpec):
         super().__init__()
         self.spec = spec
@@ -97,7 +111,7 @@ class SoundActPolicy(nn.Module):
     def check_observation(self, obs: dict[str, torch.Tensor]) -> None:
         """Refuse a batch whose shapes or values do not fit the spec, saying what was expected."""
         o = self.spec.observation
-        expected = {"state": (o.n_obs_steps, o.state_dim)}
+        expected: dict[str, tuple[int, ...]] = {"state": (o.n_obs_steps, o.state_dim)}
         if self.vision is not None:
             expected["image"] = (o.n_obs_steps, 3, o.image_size, o.image_size)
         if self.audio is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -214,7 +215,7 @@ def _walk_model(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
-def explain_error(err: dict, model: type[BaseModel], prefix: str) -> tuple[str, str]:
+def explain_error(err: Mapping[str, Any], model: type[BaseModel], prefix: str) -> tuple[str, str]:
     loc = tuple(err["loc"])
     path = ".".join(str(p) for p in (prefix.split(".") if prefix else []) + list(loc))
     if err["type"] == "extra_forbidden":
@@ -316,13 +317,13 @@ def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
     except ValidationError as exc:
         problems = [explain_error(e, PolicySpec, "") for e in exc.errors()]
         raise SpecError(source, problems + _raw_component_problems(data)) from None
-    problems: list[tuple[str, str]] = []
+    problems = []
     resolved = spec.model_dump()
     for kind, path, cs in spec.components():
         params, errs = validate_params(kind, cs, path)
         problems += errs
         if params is not None:
-            target = resolved
+            target: Any = resolved  # a dict, or a list where a part is an index
             parts = path.split(".")
             for p in parts:
                 target = target[int(p)] if p.isdigit() else target[p]
@@ -493,7 +494,7 @@ def parse_assignment(text: str) -> dict:
     parts = key.strip().split(".")
     if not sep or not all(p.strip() for p in parts):
         raise SpecError(text, [("", "expected key.path=value, e.g. training.epochs=3")])
-    value = load_yaml_text(raw, text, key.strip()) if raw.strip() else None
+    value: Any = load_yaml_text(raw, text, key.strip()) if raw.strip() else None
     check_structure(value, text)
     for part in reversed(parts):
         part = part.strip()
