@@ -23,14 +23,12 @@ root group's attributes under ``soundact``.
 from __future__ import annotations
 
 import logging
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..store import EpisodeStore
-from . import BridgeError
+from . import BridgeError, staged_folder
 
 log = logging.getLogger(__name__)
 
@@ -98,9 +96,7 @@ def export_diffusion_policy(
 
     h, w = image_shape
     k = samples_per_step
-    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+    with staged_folder(out) as tmp:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
         data, meta = root.create_group("data"), root.create_group("meta")
         frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
@@ -140,10 +136,4 @@ def export_diffusion_policy(
                 "sample_rate": store.audio_rate, "samples_per_step": k,
             },
         }
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

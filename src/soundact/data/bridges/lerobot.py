@@ -30,7 +30,6 @@ import io
 import json
 import logging
 import math
-import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -38,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..store import EpisodeStore
-from . import BridgeError
+from . import BridgeError, staged_folder
 from .wav import SAMPLE_FORMATS, read_wav, write_wav
 
 log = logging.getLogger(__name__)
@@ -542,10 +541,8 @@ def export_lerobot(
     task = task or meta.get("task") or store.path.stem
     assert store.image_shape is not None  # a store with episodes knows its shapes
     h, w = store.image_shape
-    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with staged_folder(out) as tmp:
+        tmp.mkdir(parents=True)
         episodes, stats, (codec_name, pix) = _write_episodes(
             store, tmp, image_key, state_key, action_key, video, codec, pix_fmt, crf, audio_format, fps, (pa, pq))
         n_ep, n_frames = store.num_episodes, store.num_steps
@@ -590,12 +587,6 @@ def export_lerobot(
                  "task_index": "task_index", AUDIO_INDEX: AUDIO_INDEX}
         (tmp / "meta" / "stats.json").write_text(json.dumps(
             {key: stats[name].result(image=name == "image") for key, name in named.items()}, indent=4))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
