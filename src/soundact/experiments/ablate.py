@@ -190,10 +190,12 @@ def matrix_tasks(
     image_size = _dataset_image_size(data)
     eval_kwargs = dict(device=device or "cpu", image_size=image_size, progress=progress,
                        max_episode_steps=max_episode_steps)
+    bases = {name: _spec(Path(specs_dir) / f"{name}.yaml", profile, overlay) for name in needed}
     tasks = []
-    for spec_name, settings in needed.items():
-        base = _spec(Path(specs_dir) / f"{spec_name}.yaml", profile, overlay)
-        for seed in seeds:
+    # seed-major, so that a matrix stopped part-way has every spec at the same seeds
+    for seed in seeds:
+        for spec_name, settings in needed.items():
+            base = bases[spec_name]
             spec = load_spec(base, f"training.seed={seed}")  # validated and recorded like any overlay
             jobs = []
             for setting in sorted(settings):
