@@ -7,6 +7,7 @@ lives inside the policy (so it is saved in every checkpoint), as in Diffusion Po
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -22,6 +23,8 @@ if TYPE_CHECKING:
     from .encoders.vision.base import VisionEncoder
     from .fusion.base import Fusion
     from .heads.base import ActionHead
+
+log = logging.getLogger(__name__)
 
 VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
 
@@ -163,3 +166,22 @@ class SoundActPolicy(nn.Module):
         """Actions ``[B, horizon, action_dim]`` in the dataset's units."""
         actions = self.head.sample(self.encode(obs), generator=generator)
         return self.normalizer.unnormalize("action", actions.float())
+
+    def compile_for_inference(self, device: str | torch.device = "cpu", precision: str | None = None) -> float:
+        """Opt in to the head's compiled denoising step (``DiffusionUnetHead.compile_denoiser``), warmed up under
+        the precision evaluation and the runner will use (``precision`` as their flag); returns the seconds the
+        compilation took. A head without a compiled path is left as it is (0 s). The encoders run once per chunk
+        and are compute bound, so they stay eager."""
+        from .precision import inference_precision
+
+        compile_denoiser = getattr(self.head, "compile_denoiser", None)
+        if compile_denoiser is None:
+            log.info("the %s head has no compiled path; it runs eagerly", self.spec.head.name)
+            return 0.0
+        device = torch.device(device)
+        choice = inference_precision(self.spec.training.precision, device, precision)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=choice.bf16):
+            seconds = compile_denoiser()
+        if getattr(self.head, "is_compiled", False):
+            log.info("denoising step compiled in %.1f s", seconds)
+        return seconds

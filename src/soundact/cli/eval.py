@@ -15,6 +15,8 @@ def run(args) -> int:
         policy = load_policy(args.checkpoint, device=args.device)
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
+    if args.compile:
+        policy.compile_for_inference(args.device, args.precision)
     settings = list(SETTINGS) if args.setting == "all" else [args.setting]
     for setting in settings:
         report = evaluate(policy, setting, image_size=args.image_size, n_action_steps=args.n_action_steps,
@@ -42,6 +44,9 @@ def add_parser(sub) -> None:
                         "without sound")
     p.add_argument("--out", help="folder for eval-<setting>.json reports")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--compile", action="store_true",
+                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
+                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
                    help="inference precision (default: fp32 for an fp32-trained policy, else what this device "
                         "runs natively)")

@@ -21,6 +21,8 @@ def _run(args) -> int:
         policy = load_policy(args.checkpoint, device=args.device)
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
+    if args.compile:
+        policy.compile_for_inference(args.device, args.precision)
     result = run_policy(policy, rig, use_async=args.use_async, device=args.device, episodes=args.episodes,
                         max_steps=args.max_steps, precision=args.precision,
                         prompt=None if args.no_prompt else _prompt)
@@ -73,6 +75,9 @@ def add_parser(sub) -> None:
     p.add_argument("--max-steps", type=int, help="steps per episode (real default: one minute)")
     p.add_argument("--out", help="folder for the run-<setting>.json report (sim rig)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--compile", action="store_true",
+                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
+                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"])
     p.add_argument("--no-prompt", action="store_true", help="do not wait for Enter before each real episode")
     p.set_defaults(func=_run)

@@ -17,6 +17,8 @@ UNet's weights. Their math runs in float32 outside autocast (the UNet itself may
 from __future__ import annotations
 
 import contextlib
+import logging
+import time
 from typing import Any, Literal
 
 import torch
@@ -27,6 +29,8 @@ from pydantic import Field, PositiveInt, field_validator, model_validator
 from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
 from .unet1d import ConditionalUnet1D
+
+log = logging.getLogger(__name__)
 
 _SAMPLERS: dict[str, type] = {
     "ddim": DDIMScheduler,
@@ -100,6 +104,12 @@ class DiffusionUnetParams(ComponentParams):
         return self
 
 
+def _planned_step(unet: ConditionalUnet1D, x: torch.Tensor, film_plan: list[torch.Tensor]) -> torch.Tensor:
+    """One denoising step with its FiLM projections planned ahead: what ``compile_denoiser`` hands to torch.compile
+    (a module-level function taking the UNet, so a copied head never calls into the original's weights)."""
+    return unet(x, None, film_plan=film_plan).float()
+
+
 def _randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
     # drawn on the generator's own device, so a CPU generator gives the same numbers whatever the model's device
     gen_device = generator.device if generator is not None else device
@@ -131,6 +141,7 @@ class DiffusionUnetHead(ActionHead):
         self._train_scheduler = DDPMScheduler(**self._scheduler_kwargs("ddpm"))
         self._sampler_cls = _SAMPLERS[params.scheduler]
         self._sampler_config = self._scheduler_kwargs(params.scheduler)
+        self._compiled_step: Any = None  # set by compile_denoiser (opt-in)
 
     # -- schedulers ------------------------------------------------------------------------------------
     def _scheduler_kwargs(self, kind: str) -> dict[str, Any]:
@@ -171,6 +182,45 @@ class DiffusionUnetHead(ActionHead):
         bound, gain from bf16. So on a CPU the encoders follow the caller's precision and this loop runs in fp32.
         """
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
+
+    # -- optional compiled step ------------------------------------------------------------------------
+    def compile_denoiser(self, warmup_batch: int | None = 1, **compile_options: Any) -> float:
+        """Opt in to running each denoising step through ``torch.compile`` (inductor); returns the seconds the
+        warm-up (the compilation) took, 0 without one.
+
+        At batch 1 a step is ~50 small kernels whose per-call overhead outweighs their arithmetic; inductor fuses
+        GroupNorm, Mish and FiLM into the convolutions' neighbours. The compilation costs tens of seconds per
+        process (less with inductor's on-disk cache warm), so it suits a robot that loads once and runs for
+        hours, not a test. The warm-up samples one chunk at ``warmup_batch`` so the control loop never waits
+        for it; the graph is specialised to that batch size (another size compiles once more). If compiling
+        fails (no C++ compiler, an unsupported op), one WARNING says why and the step runs eagerly from then on.
+        The scheduler's update stays outside the graph: it indexes by timestep and would recompile per step.
+        """
+        options = {"dynamic": False, **compile_options}
+        self._compiled_step = torch.compile(_planned_step, **options)
+        if not warmup_batch:
+            return 0.0
+        param = next(self.unet.parameters())
+        start = time.perf_counter()
+        self.sample(torch.zeros(warmup_batch, self.cond_dim, device=param.device),
+                    generator=torch.Generator().manual_seed(0))
+        return time.perf_counter() - start
+
+    @property
+    def is_compiled(self) -> bool:
+        """Whether sampling runs the compiled step (False before ``compile_denoiser`` or after a fallback)."""
+        return self._compiled_step is not None
+
+    def _denoise(self, x: torch.Tensor, film_plan: list[torch.Tensor]) -> torch.Tensor:
+        if self._compiled_step is not None:
+            try:
+                return self._compiled_step(self.unet, x, film_plan)
+            except Exception as exc:  # noqa: BLE001 - any compiler failure; the eager step below re-raises real errors
+                reason = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+                log.warning("torch.compile of the denoising step failed (%s%s); sampling runs eagerly",
+                            type(exc).__name__, f": {reason}" if reason else "")
+                self._compiled_step = None
+        return _planned_step(self.unet, x, film_plan)
 
     # -- checks ----------------------------------------------------------------------------------------
     def _check_cond(self, cond: torch.Tensor) -> None:
@@ -230,7 +280,7 @@ class DiffusionUnetHead(ActionHead):
             plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
         for i, t in enumerate(sched.timesteps):
             with ctx:
-                out = self.unet(x, None, film_plan=plan[i]).float()
+                out = self._denoise(x, plan[i])
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()
         return x

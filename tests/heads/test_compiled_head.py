@@ -1,0 +1,114 @@
+"""The opt-in compiled denoising step: same trajectories as the eager path, and a clean fallback when it fails."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import pytest
+import torch
+
+from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
+
+SMALL = dict(down_dims=[16, 32], n_groups=4, step_embed_dim=16, num_train_timesteps=20, num_inference_steps=4)
+
+
+def _head(**params) -> DiffusionUnetHead:
+    torch.manual_seed(0)
+    head = DiffusionUnetHead(DiffusionUnetParams(**{**SMALL, **params}), action_dim=2, horizon=8, cond_dim=5)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(0.05 * torch.randn_like(p))  # off the init, so every FiLM and conv term matters
+    return head.eval()
+
+
+def _gen(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+@pytest.mark.slow
+def test_the_compiled_step_gives_the_eager_trajectory():
+    """Inductor reorders float sums, so equality is to a float32 tolerance, not bitwise (stated: 1e-4)."""
+    head = _head()
+    cond = torch.randn(1, 5)
+    eager = head.sample(cond, _gen(0))
+    seconds = head.compile_denoiser()
+    assert head.is_compiled, "compilation fell back to eager on a machine that has a C++ compiler"
+    assert seconds > 0
+    compiled = head.sample(cond, _gen(0))
+    torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(head.sample(cond, _gen(0), reference=True), eager, rtol=1e-5, atol=1e-5)
+    # a changed weight reaches the compiled step (weights are inputs of the graph, not baked-in constants)
+    with torch.no_grad():
+        head.unet.final[1].bias.add_(0.5)
+    moved = head.sample(cond, _gen(0))
+    assert (moved - compiled).abs().max() > 1e-3
+    torch.testing.assert_close(moved, head.sample(cond, _gen(0), reference=True), rtol=1e-4, atol=1e-4)
+    # AsyncPolicyRunner samples in its worker thread, not the thread that compiled (dynamo's config is per thread)
+    from_thread: list[torch.Tensor] = []
+    worker = threading.Thread(target=lambda: from_thread.append(head.sample(cond, _gen(0))))
+    worker.start()
+    worker.join()
+    assert head.is_compiled
+    torch.testing.assert_close(from_thread[0], moved, rtol=1e-5, atol=1e-5)
+
+
+def test_a_failing_compiler_falls_back_to_eager_with_one_warning(monkeypatch, caplog):
+    def broken_compile(fn, **kwargs):
+        def compiled(*args):
+            raise RuntimeError("inductor: no working C++ compiler\nlong traceback follows")
+        return compiled
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    head = _head()
+    cond = torch.randn(1, 5)
+    eager = head.sample(cond, _gen(0))
+    with caplog.at_level(logging.WARNING, logger="soundact.heads.diffusion_unet"):
+        head.compile_denoiser()
+        after = head.sample(cond, _gen(0))
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1, [r.getMessage() for r in warnings]
+    msg = warnings[0].getMessage()
+    assert "RuntimeError: inductor: no working C++ compiler" in msg and "eagerly" in msg
+    assert "traceback" not in msg  # the first line of the reason, not the whole dump
+    assert not head.is_compiled
+    torch.testing.assert_close(after, eager, rtol=0, atol=0)
+
+
+def test_a_real_error_is_not_hidden_by_the_fallback(monkeypatch):
+    """An error the eager step raises too (a bad shape) still reaches the caller."""
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    head = _head()
+    head.compile_denoiser(warmup_batch=None)
+    with pytest.raises(ValueError, match=r"cond must have shape \[B, 5\]"):
+        head.sample(torch.randn(1, 4), _gen(0))
+
+
+def test_policy_compile_for_inference_warms_up_under_the_inference_precision(monkeypatch):
+    """The warm-up runs under the autocast evaluation will use, so the real calls hit the compiled graph's guards."""
+    from soundact.policy import SoundActPolicy
+    from soundact.specs import BUILTIN_SPECS, load_spec
+
+    spec = load_spec(BUILTIN_SPECS / "ours.yaml", "cpu", "tiny", "training.precision=bf16")
+    policy = SoundActPolicy(spec).eval()
+    seen: list[bool] = []
+
+    def fake_compile(self, warmup_batch=1, **kw):
+        seen.append(torch.is_autocast_enabled("cpu"))
+        return 1.5
+
+    monkeypatch.setattr(DiffusionUnetHead, "compile_denoiser", fake_compile)
+    assert policy.compile_for_inference("cpu", "bf16") == 1.5  # explicit, so the same on any CPU kind
+    assert policy.compile_for_inference("cpu", "fp32") == 1.5
+    assert seen == [True, False]
+
+
+def test_a_head_without_a_compiled_path_is_left_alone(caplog):
+    from soundact.policy import SoundActPolicy
+    from soundact.specs import BUILTIN_SPECS, load_spec
+
+    spec = load_spec(BUILTIN_SPECS / "ours.yaml", "cpu", "tiny", {"replace": {"diffusion_unet": "mlp"}})
+    policy = SoundActPolicy(spec).eval()
+    with caplog.at_level(logging.INFO, logger="soundact.policy"):
+        assert policy.compile_for_inference("cpu") == 0.0
+    assert any("no compiled path" in r.getMessage() for r in caplog.records)
