@@ -41,7 +41,8 @@ def test_make_executor_names_and_refusals():
 
 def test_the_matrix_is_one_task_per_spec_and_seed(sim_data, tmp_path):
     tasks = matrix_tasks(sim_data, tmp_path, **matrix_kwargs())
-    assert [(t.spec_name, t.seed) for t in tasks] == [("audio_only", 0), ("audio_only", 1), ("vision_only", 0),
+    # seed by seed, so a matrix stopped part-way has every spec at the same seeds
+    assert [(t.spec_name, t.seed) for t in tasks] == [("audio_only", 0), ("vision_only", 0), ("audio_only", 1),
                                                        ("vision_only", 1)]
     assert all(t.spec.training.seed == t.seed for t in tasks)
     assert [j.file for j in tasks[0].jobs] == ["eval-in_distribution.json", "eval-in_distribution-fresh.json"]
