@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import shutil
 import threading
 
 import pytest
@@ -26,7 +27,11 @@ def _gen(seed: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+HAS_CXX = any(shutil.which(c) for c in ("g++", "c++", "clang++"))
+
+
 @pytest.mark.slow
+@pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler (the fallback is tested below)")
 def test_the_compiled_step_gives_the_eager_trajectory():
     """Inductor reorders float sums, so equality is to a float32 tolerance, not bitwise (stated: 1e-4)."""
     head = _head()
