@@ -46,6 +46,23 @@ def test_a_policy_that_succeeds_sometimes_scores_the_same_as_evaluate(tiny_polic
     assert got.episodes[0]["steps"] < 20  # ended at the press, not at the time limit
 
 
+def test_the_report_says_where_each_episode_ended(tiny_policy):
+    """What the tip pressed on and its final distance to the clock and the decoy: what tells a timeout near the
+    decoy from a miss to the wrong side."""
+    from soundact.sim.scenarios import Scenario
+
+    policy = tiny_policy(down=True)  # always steps down: presses whatever is below the start
+    scenarios = [Scenario(seed=11, setting="clutter_decoy", clock_xy=(0.5, 0.1), decoy_xy=(0.5, 0.4),
+                          ee_start=(0.5, 0.4, 0.25)),
+                 Scenario(seed=12, setting="in_distribution", clock_xy=(0.5, 0.1), ee_start=(0.5, 0.1, 0.25))]
+    r = evaluate(policy, "in_distribution", image_size=32, max_episode_steps=20, scenarios=scenarios, progress=False)
+    on_decoy, on_clock = r.to_json()["episodes"]
+    assert not on_decoy["success"] and on_decoy["presses"][0] == "decoy"
+    assert on_decoy["tip_to_decoy_m"] < 0.02 and abs(on_decoy["tip_to_clock_m"] - 0.3) < 0.02
+    assert on_clock["success"] and on_clock["presses"] == ["clock"] and on_clock["tip_to_decoy_m"] is None
+    assert on_clock["tip_to_clock_m"] < 0.02
+
+
 def test_async_runner_drives_the_sim_rig_too(tiny_policy):
     rig = parse_rig({**SIM, "sim": {**SIM["sim"], "episodes": 1}})
     res = run_policy(tiny_policy(), rig, use_async=True)

@@ -31,6 +31,11 @@ class EpisodeOutcome:
     success: bool
     precise_success: bool
     steps: int
+    # where a miss ended (empty for reports written before these were recorded, and for real rigs): what the tip
+    # pressed on, in order with repeats collapsed, and its final distance to the clock and to the decoy
+    presses: list[str] = field(default_factory=list)
+    tip_to_clock_m: float | None = None
+    tip_to_decoy_m: float | None = None
 
 
 @dataclass
@@ -48,6 +53,17 @@ class EvalReport:
 
     def to_json(self) -> dict:
         return {"setting": self.setting, "sr": self.sr, "psr": self.psr, "episodes": [asdict(e) for e in self.episodes]}
+
+
+def _where_it_ended(env, scenario) -> tuple[list[str], float, float | None]:
+    pressed = env.presses
+    presses = [p for i, p in enumerate(pressed) if i == 0 or p != pressed[i - 1]]
+    tip = env.tip[:2]
+
+    def dist(xy) -> float:
+        return round(float(np.linalg.norm(tip - np.asarray(xy))), 4)
+
+    return presses, dist(scenario.clock_xy), None if scenario.decoy_xy is None else dist(scenario.decoy_xy)
 
 
 def _scenario_label(s) -> str:
@@ -241,7 +257,7 @@ def evaluate(
                     frames.append(obs["image"])
                     sound.append(obs["audio"])
             report.episodes.append(EpisodeOutcome(_scenario_label(sc), int(sc.seed), bool(info["success"]),
-                                                  bool(info["precise_success"]), steps))
+                                                  bool(info["precise_success"]), steps, *_where_it_ended(env, sc)))
             if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)

@@ -180,7 +180,7 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
                               audio_backend=audio_backend)
     report = None
     if rig.kind == "sim":
-        from ..experiments.evaluate import EpisodeOutcome, EvalReport, _scenario_label
+        from ..experiments.evaluate import EpisodeOutcome, EvalReport, _scenario_label, _where_it_ended
         from ..sim.scenarios import scenario_set
         from .sim_rig import SimEpisodes
 
@@ -221,7 +221,8 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
                 outcome.update(scenario=_scenario_label(sc), seed=int(sc.seed), success=bool(info["success"]),
                                precise_success=bool(info["precise_success"]))
                 report.episodes.append(EpisodeOutcome(outcome["scenario"], outcome["seed"], outcome["success"],
-                                                      outcome["precise_success"], steps))
+                                                      outcome["precise_success"], steps,
+                                                      *_where_it_ended(dev.sim.env, sc)))
             result.episodes.append(outcome)
             result.runner_stats.append(runner.stats().as_dict())
             log.info("episode %d: %s", i, outcome)

@@ -125,6 +125,11 @@ class RingOffEnv(gym.Env):
         return self._tip.copy()
 
     @property
+    def presses(self) -> list[str]:
+        """What the tip pushed on so far this episode, one entry per pressing step ("clock", "decoy", ...)."""
+        return list(self._presses)
+
+    @property
     def steps(self) -> int:
         return self._steps
 
