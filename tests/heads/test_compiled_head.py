@@ -80,13 +80,18 @@ def test_a_failing_compiler_falls_back_to_eager_with_one_warning(monkeypatch, ca
     torch.testing.assert_close(after, eager, rtol=0, atol=0)
 
 
-def test_a_real_error_is_not_hidden_by_the_fallback(monkeypatch):
-    """An error the eager step raises too (a bad shape) still reaches the caller."""
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+def test_a_real_error_is_not_blamed_on_the_compiler(monkeypatch, caplog):
+    """An error the eager step raises too (a bad trajectory shape) reaches the caller as it is; the compiled step
+    stays on and nothing is logged as a compiler failure."""
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)  # the "compiled" step is the eager one
     head = _head()
     head.compile_denoiser(warmup_batch=None)
-    with pytest.raises(ValueError, match=r"cond must have shape \[B, 5\]"):
-        head.sample(torch.randn(1, 4), _gen(0))
+    plan = head.unet.plan(head.make_sampler().timesteps, torch.randn(1, 5))[0]
+    with caplog.at_level(logging.WARNING, logger="soundact.heads.diffusion_unet"), \
+            pytest.raises(ValueError, match=r"expected x of shape \[B, T, 2\]"):
+        head._denoise(torch.randn(1, 8, 3), plan)
+    assert head.is_compiled
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
 
 
 def test_policy_compile_for_inference_warms_up_under_the_inference_precision(monkeypatch):

@@ -28,6 +28,13 @@ class CliError(SoundactError):
     """An error the user can fix; printed without a traceback."""
 
 
+def add_compile_flag(p: argparse.ArgumentParser) -> None:
+    """``--compile``, shared by the commands that run a policy (eval, run)."""
+    p.add_argument("--compile", action="store_true",
+                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
+                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="soundact", description="soundact: robot manipulation policies that hear in stereo and see through a wrist camera"

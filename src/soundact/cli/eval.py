@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import CliError
+from . import CliError, add_compile_flag
 
 
 def run(args) -> int:
@@ -44,9 +44,7 @@ def add_parser(sub) -> None:
                         "without sound")
     p.add_argument("--out", help="folder for eval-<setting>.json reports")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--compile", action="store_true",
-                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
-                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
+    add_compile_flag(p)
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
                    help="inference precision (default: fp32 for an fp32-trained policy, else what this device "
                         "runs natively)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import CliError
+from . import CliError, add_compile_flag
 
 
 def _prompt(i: int) -> None:
@@ -75,9 +75,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-steps", type=int, help="steps per episode (real default: one minute)")
     p.add_argument("--out", help="folder for the run-<setting>.json report (sim rig)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--compile", action="store_true",
-                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
-                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
+    add_compile_flag(p)
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"])
     p.add_argument("--no-prompt", action="store_true", help="do not wait for Enter before each real episode")
     p.set_defaults(func=_run)

@@ -215,11 +215,13 @@ class DiffusionUnetHead(ActionHead):
         if self._compiled_step is not None:
             try:
                 return self._compiled_step(self.unet, x, film_plan)
-            except Exception as exc:  # noqa: BLE001 - any compiler failure; the eager step below re-raises real errors
+            except Exception as exc:  # noqa: BLE001 - the compiler's fault only if the eager step works
+                out = _planned_step(self.unet, x, film_plan)  # an error of the inputs raises here, as without compile
                 reason = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
                 log.warning("torch.compile of the denoising step failed (%s%s); sampling runs eagerly",
                             type(exc).__name__, f": {reason}" if reason else "")
                 self._compiled_step = None
+                return out
         return _planned_step(self.unet, x, film_plan)
 
     # -- checks ----------------------------------------------------------------------------------------
