@@ -17,6 +17,7 @@ UNet's weights. Their math runs in float32 outside autocast (the UNet itself may
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import time
 from typing import Any, Literal
@@ -26,8 +27,10 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 from pydantic import Field, PositiveInt, field_validator, model_validator
 
+from ..precision import native_bf16
 from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
+from .bf16_conv import bf16_weights
 from .unet1d import ConditionalUnet1D
 
 log = logging.getLogger(__name__)
@@ -104,6 +107,11 @@ class DiffusionUnetParams(ComponentParams):
         return self
 
 
+@functools.lru_cache(maxsize=1)
+def _cpu_has_native_bf16() -> bool:
+    return native_bf16("cpu")[0]
+
+
 def _planned_step(unet: ConditionalUnet1D, x: torch.Tensor, film_plan: list[torch.Tensor]) -> torch.Tensor:
     """One denoising step with its FiLM projections planned ahead: what ``compile_denoiser`` hands to torch.compile
     (a module-level function taking the UNet, so a copied head never calls into the original's weights)."""
@@ -142,6 +150,9 @@ class DiffusionUnetHead(ActionHead):
         self._sampler_cls = _SAMPLERS[params.scheduler]
         self._sampler_config = self._scheduler_kwargs(params.scheduler)
         self._compiled_step: Any = None  # set by compile_denoiser (opt-in)
+        # under CPU bf16 autocast on a native-bf16 CPU, the loop's large convolutions use bf16 weight copies;
+        # False keeps the whole loop in fp32 (the reference the fast path is tested and benchmarked against)
+        self.bf16_conv_weights = True
 
     # -- schedulers ------------------------------------------------------------------------------------
     def _scheduler_kwargs(self, kind: str) -> dict[str, Any]:
@@ -176,12 +187,29 @@ class DiffusionUnetHead(ActionHead):
         """Whether the denoising loop leaves a caller's CPU autocast for fp32.
 
         At batch 1 the loop is ~50 small convolutions over 16-step sequences per denoising step: bound by reading
-        weights and by per-call overhead, not by arithmetic. On a CPU, bf16 loses there even with AMX (measured on a
-        2-core Xeon: the paper-size head 420 ms in fp32 against 524 ms with a bf16 copy of the weights and 610 ms
-        under plain autocast; the CPU profile's head 52 ms against 103 ms), while the encoders, which are compute
-        bound, gain from bf16. So on a CPU the encoders follow the caller's precision and this loop runs in fp32.
+        weights and by per-call overhead, not by arithmetic. On a CPU, autocast loses there even with AMX (measured on
+        a 2-core Xeon: the paper-size head 420 ms in fp32 against 610 ms under plain autocast, whose oneDNN bf16
+        convolutions are slow at these lengths), while the encoders, which are compute bound, gain from bf16. So on
+        a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the large
+        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`_bf16_weights_on_cpu`).
         """
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
+
+    def _bf16_weights_on_cpu(self, device: torch.device) -> bool:
+        """Whether the loop's large convolutions run as bf16 GEMMs on bf16 weight copies (:mod:`.bf16_conv`).
+
+        Only where the caller asked for bf16 (CPU autocast in bf16), the CPU runs bf16 natively (an emulating CPU
+        would be ~100x slower), the step is not compiled (the compiled graph is the fp32 one), and
+        ``bf16_conv_weights`` was not turned off. Everything else in the loop (GroupNorm, Mish, FiLM, the
+        transposed convolutions, the scheduler) stays fp32.
+        """
+        return (
+            self.bf16_conv_weights
+            and self._compiled_step is None
+            and self._fp32_on_cpu(device)
+            and torch.get_autocast_dtype("cpu") == torch.bfloat16
+            and _cpu_has_native_bf16()
+        )
 
     # -- optional compiled step ------------------------------------------------------------------------
     def compile_denoiser(self, warmup_batch: int | None = 1, **compile_options: Any) -> float:
@@ -276,12 +304,13 @@ class DiffusionUnetHead(ActionHead):
                     x = sched.step(out, t, x, generator=generator).prev_sample.float()
             return x
         fp32 = self._fp32_on_cpu(device)
+        packed = self._bf16_weights_on_cpu(device)
         ctx = torch.autocast(device_type="cpu", enabled=False) if fp32 else contextlib.nullcontext()
         with ctx:
             # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
             plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
         for i, t in enumerate(sched.timesteps):
-            with ctx:
+            with ctx, bf16_weights(packed):
                 out = self._denoise(x, plan[i])
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()

@@ -25,6 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .bf16_conv import PackableConv1d, PackableConvTranspose1d
+
 
 class SinusoidalStepEmbedding(nn.Module):
     """Transformer-style sin/cos embedding of the (integer) diffusion step."""
@@ -50,7 +52,7 @@ class Conv1dBlock(nn.Module):
 
     def __init__(self, in_ch: int, out_ch: int, kernel_size: int, n_groups: int):
         super().__init__()
-        self.conv = nn.Conv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2)
+        self.conv = PackableConv1d(in_ch, out_ch, kernel_size, padding=kernel_size // 2)
         self.norm = nn.GroupNorm(n_groups, out_ch)
         self.act = nn.Mish()
 
@@ -67,7 +69,7 @@ class FiLMResidualBlock(nn.Module):
         self.block2 = Conv1dBlock(out_ch, out_ch, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_ch))
         # a 1x1 conv only where the width changes, so the skip is an identity otherwise
-        self.skip = nn.Conv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
+        self.skip = PackableConv1d(in_ch, out_ch, 1) if in_ch != out_ch else nn.Identity()
         self.out_ch = out_ch
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None, film_out: torch.Tensor | None = None) -> torch.Tensor:
@@ -132,7 +134,7 @@ class ConditionalUnet1D(nn.Module):
                     [
                         res(w_in, w_out),
                         res(w_out, w_out),
-                        nn.Conv1d(w_out, w_out, 3, stride=2, padding=1) if not last else nn.Identity(),
+                        PackableConv1d(w_out, w_out, 3, stride=2, padding=1) if not last else nn.Identity(),
                     ]
                 )
             )
@@ -149,14 +151,14 @@ class ConditionalUnet1D(nn.Module):
                     [
                         res(2 * w_in, w_out),
                         res(w_out, w_out),
-                        nn.ConvTranspose1d(w_out, w_out, 4, stride=2, padding=1),
+                        PackableConvTranspose1d(w_out, w_out, 4, stride=2, padding=1),
                     ]
                 )
             )
 
         self.final = nn.Sequential(
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
-            nn.Conv1d(down_dims[0], input_dim, 1),
+            PackableConv1d(down_dims[0], input_dim, 1),
         )
 
     def film_blocks(self) -> list[FiLMResidualBlock]:
