@@ -26,8 +26,9 @@ import torch.nn.functional as F
 from torch import nn
 
 # measured on a 2-core AMX Xeon, one layer at batch 1: a 512->256 kernel-5 conv (655 k weights) runs 1.9x faster,
-# a 256-channel one (328 k) 1.1 to 1.2x, a 128-channel one (82 k) 2x slower
-MIN_PACKED_NUMEL = 1 << 18
+# a 256-channel one (328 k) only 1.1x, a 128-channel one (82 k) 2x slower. The line sits above the 256-channel
+# layers, so the CPU profile's head (at most 328 k per layer; no faster either way) keeps its exact fp32 numbers.
+MIN_PACKED_NUMEL = 1 << 19
 
 _ENABLED: ContextVar[bool] = ContextVar("soundact_bf16_conv_weights", default=False)
 
