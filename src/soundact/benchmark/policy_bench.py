@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from ..heads.bf16_conv import weight_bytes
+from ..heads.diffusion_unet import DiffusionUnetHead
 from ..policy import SoundActPolicy
 from ..precision import choose_precision
 from ..specs import PolicySpec
@@ -24,7 +26,7 @@ class PartTiming:
     part: str
     ms: float
     gflop: float
-    weight_mb: float  # bytes the part must read from memory (fp32 weights, once per use)
+    weight_mb: float  # bytes the part must read from memory (weights at the size the part reads them, once per use)
     floor_ms: float
 
     @property
@@ -121,8 +123,11 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
         cond = policy.encode(obs)
         run = lambda: policy.head.sample(cond)  # noqa: E731
         gf = _flops(run)
-        # every denoising step reads the UNet's weights once; the FiLM projections are read once per chunk
-        mb = steps * _param_mb(policy.head, exclude=".film.") + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
+        # every denoising step reads the UNet's weights once (its large convolutions' bf16 copies, where the loop
+        # uses them); the FiLM projections are read once per chunk
+        packed = isinstance(policy.head, DiffusionUnetHead) and policy.head.uses_bf16_weights(torch.device("cpu"))
+        per_step = weight_bytes(policy.head, packed, exclude=".film.") / 1e6
+        mb = steps * per_step + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
         head_ms = 1e3 * median(timed(run, repeats))
         parts.append(PartTiming(f"head ({steps} steps)", head_ms, gf, mb, floor_ms(gf, mb)))
         parts.append(PartTiming("head, one step", head_ms / steps, gf / steps, mb / steps, floor_ms(gf, mb) / steps))

@@ -151,3 +151,18 @@ class PackableConvTranspose1d(nn.ConvTranspose1d):
         if self.bias is not None:
             out = out + self.bias.detach().to(out.dtype)[None, :, None]
         return out
+
+
+def weight_bytes(module: nn.Module, bf16_weights: bool, exclude: str | None = None) -> int:
+    """Bytes of parameters one forward pass of ``module`` reads: the weights of layers that take the bf16 path at
+    2 bytes each when ``bf16_weights``, everything else at its stored size (for the benchmark's floors)."""
+    packed = {
+        id(m.weight)
+        for m in module.modules()
+        if bf16_weights and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and m.weight.numel() >= MIN_PACKED_NUMEL
+    }
+    return sum(
+        p.numel() * (2 if id(p) in packed else p.element_size())
+        for name, p in module.named_parameters()
+        if exclude is None or exclude not in name
+    )

@@ -191,11 +191,11 @@ class DiffusionUnetHead(ActionHead):
         a 2-core Xeon: the paper-size head 420 ms in fp32 against 610 ms under plain autocast, whose oneDNN bf16
         convolutions are slow at these lengths), while the encoders, which are compute bound, gain from bf16. So on
         a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the large
-        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`_bf16_weights_on_cpu`).
+        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`uses_bf16_weights`).
         """
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
 
-    def _bf16_weights_on_cpu(self, device: torch.device) -> bool:
+    def uses_bf16_weights(self, device: torch.device) -> bool:
         """Whether the loop's large convolutions run as bf16 GEMMs on bf16 weight copies (:mod:`.bf16_conv`).
 
         Only where the caller asked for bf16 (CPU autocast in bf16), the CPU runs bf16 natively (an emulating CPU
@@ -304,7 +304,7 @@ class DiffusionUnetHead(ActionHead):
                     x = sched.step(out, t, x, generator=generator).prev_sample.float()
             return x
         fp32 = self._fp32_on_cpu(device)
-        packed = self._bf16_weights_on_cpu(device)
+        packed = self.uses_bf16_weights(device)
         ctx = torch.autocast(device_type="cpu", enabled=False) if fp32 else contextlib.nullcontext()
         with ctx:
             # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
