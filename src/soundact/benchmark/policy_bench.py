@@ -142,13 +142,13 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
 
 def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, batch: int,
                      repeats: int = 3) -> tuple[float, float]:
-    """(seconds per optimizer step, floor seconds) at ``batch``: forward loss, backward, clip, AdamW, EMA."""
-    from diffusers.training_utils import EMAModel
+    """(seconds per optimizer step, floor seconds) at ``batch``: forward loss, backward, clip, AdamW, EMA, built
+    as the trainer builds them."""
+    from ..train.trainer import clip_gradients, make_ema, make_optimizer
 
     policy = _fitted_policy(spec).train()
     params = [p for p in policy.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=1e-4)
-    ema = EMAModel(params, decay=0.9999, use_ema_warmup=True, power=0.75)
+    opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
     data = random_batch(spec, batch, with_action=True)
 
     def step() -> None:
@@ -156,7 +156,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
             loss = policy.compute_loss(data)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        clip_gradients(params, spec.training.grad_clip)
         opt.step()
         ema.step(params)
 

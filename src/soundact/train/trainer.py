@@ -172,6 +172,27 @@ def _same_run_spec(saved: str, spec: PolicySpec) -> bool:
         return False
 
 
+def make_optimizer(params: list[torch.nn.Parameter], t: Any) -> torch.optim.AdamW:
+    """AdamW with the spec's settings; its fused kernel (one pass over all parameters, the same update rule) on the
+    devices that have one. With ~250 parameter tensors in the CPU profile, the per-tensor loop is ~10 % of a step."""
+    fused = bool(params) and all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params)
+    return torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay, fused=fused or None)
+
+
+def make_ema(params: list[torch.nn.Parameter], t: Any):
+    """diffusers' EMA of the weights (Diffusion Policy's warm-up schedule), updated with torch's foreach kernels."""
+    from diffusers.training_utils import EMAModel
+
+    return EMAModel(params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0,
+                    foreach=True)
+
+
+def clip_gradients(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """The global gradient-norm clip, through the foreach kernels on every device (torch's default uses them on
+    CUDA only)."""
+    return torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
+
+
 class Trainer:
     """One training run: ``Trainer(spec, data, run_dir, ...).run()``; :func:`train` documents the arguments.
 
@@ -212,7 +233,6 @@ class Trainer:
     def setup(self) -> None:
         """Everything before the first step; a run folder that cannot be used is refused before data is read."""
         from diffusers.optimization import get_cosine_schedule_with_warmup
-        from diffusers.training_utils import EMAModel
 
         self.rank, self.world, local_rank = _dist_info()
         self.distributed = self.world > 1
@@ -257,10 +277,10 @@ class Trainer:
             self.total_steps = min(self.total_steps, self.max_steps)
 
         self.params = [p for p in self.policy.parameters() if p.requires_grad]
-        self.optimizer = torch.optim.AdamW(self.params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+        self.optimizer = make_optimizer(self.params, t)
         self.schedule = get_cosine_schedule_with_warmup(self.optimizer, min(t.warmup_steps, self.total_steps // 2),
                                                         self.total_steps)
-        self.ema = EMAModel(self.params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0)
+        self.ema = make_ema(self.params, t)
 
         if self.rank == 0 and self.run_dir.is_dir():
             for stale in remove_stale_temps(self.run_dir):
@@ -335,7 +355,7 @@ class Trainer:
             loss = self.model(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.params, self.spec.training.grad_clip)
+        clip_gradients(self.params, self.spec.training.grad_clip)
         self.optimizer.step()
         self.schedule.step()
         self.ema.step(self.params)

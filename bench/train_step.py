@@ -1,0 +1,82 @@
+"""The training step's optimizer, EMA and gradient clip: the per-tensor loops against the fused/foreach kernels.
+
+Both variants train the same CPU-profile policy on the same random batch, built in one process and timed in
+interleaved rounds (so drift hits both alike), at the precision ``auto`` picks here and in fp32. Prints a markdown
+table and writes it to --out.
+
+    python bench/train_step.py --rounds 12 --out bench/train_step.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from diffusers.training_utils import EMAModel
+
+from soundact.benchmark.floors import cpu_model
+from soundact.benchmark.policy_bench import _autocast, _fitted_policy, precisions_to_run, random_batch
+from soundact.specs import load_spec
+from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
+
+
+def make_step(spec, precision: str, fast: bool):
+    policy = _fitted_policy(spec).train()
+    params = [p for p in policy.parameters() if p.requires_grad]
+    t = spec.training
+    if fast:
+        opt, ema = make_optimizer(params, t), make_ema(params, t)
+        clip = lambda: clip_gradients(params, t.grad_clip)  # noqa: E731
+    else:  # what the trainer did before: the per-tensor loops
+        opt = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+        ema = EMAModel(params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0)
+        clip = lambda: torch.nn.utils.clip_grad_norm_(params, t.grad_clip)  # noqa: E731
+    data = random_batch(spec, t.batch_size, with_action=True)
+
+    def step() -> None:
+        with _autocast(precision):
+            loss = policy.compute_loss(data)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        clip()
+        opt.step()
+        ema.step(params)
+
+    return step
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=12)
+    ap.add_argument("--out", default="bench/train_step.md")
+    a = ap.parse_args()
+    spec = load_spec("ours", "cpu")
+    lines = ["# Training step: per-tensor loops against fused/foreach kernels\n",
+             f"Written by `python bench/train_step.py --rounds {a.rounds}` on {cpu_model()} "
+             f"({torch.backends.cpu.get_cpu_capability()}), torch "
+             f"{torch.__version__}, {torch.get_num_threads()} threads: `{spec.name}` at batch {spec.training.batch_size}, "
+             f"medians of {a.rounds} interleaved rounds after 2 warm-up steps each.\n",
+             "| precision | per-tensor loops (s / step) | fused AdamW, foreach EMA and clip (s / step) | speed-up |",
+             "| --- | ---: | ---: | ---: |"]
+    for precision in precisions_to_run(spec):
+        steps = {"loops": make_step(spec, precision, False), "fused": make_step(spec, precision, True)}
+        times: dict[str, list[float]] = {k: [] for k in steps}
+        for f in steps.values():
+            f(), f()
+        for _ in range(a.rounds):
+            for k, f in steps.items():
+                t0 = time.perf_counter()
+                f()
+                times[k].append(time.perf_counter() - t0)
+        slow, fast = statistics.median(times["loops"]), statistics.median(times["fused"])
+        lines.append(f"| {precision} | {slow:.3f} | {fast:.3f} | {slow / fast:.2f}x |")
+        print(lines[-1], flush=True)
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
