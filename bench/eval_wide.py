@@ -16,9 +16,9 @@ from __future__ import annotations
 import argparse
 
 from soundact.checkpoint import load_policy
-from soundact.heads import bf16_conv
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
+from soundact.heads import bf16_conv
 from soundact.sim.scenarios import sample_training_scenario
 
 

@@ -7,10 +7,10 @@ ManiWAV both swap it out); ``channels`` shrinks the stage widths for CPU-sized m
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, cast
 
 from pydantic import Field, field_validator
-from timm.models.resnet import BasicBlock, ResNet
+from timm.models.resnet import BasicBlock, ResNet, downsample_conv
 from torch import nn
 
 from ..specs import MAX_WIDTH, StrictModel
@@ -20,6 +20,10 @@ class ResNetParams(StrictModel):
     channels: list[int] = Field([64, 128, 256, 512], description="widths of the four ResNet-18 stages")
     norm: Literal["group", "batch"] = Field("group", description="GroupNorm (EMA-safe) or BatchNorm")
     groups: int = Field(8, ge=1, le=MAX_WIDTH, description="GroupNorm groups (capped at a stage's width)")
+    stem_width: int | None = Field(
+        None, ge=1, le=MAX_WIDTH,
+        description="width of the 7x7 stem and its max-pool; None: timm's fixed 64, whatever the stage widths",
+    )
 
     @field_validator("channels")
     @classmethod
@@ -41,12 +45,31 @@ def _group_norm(groups: int):
 
 def build_resnet18(params: ResNetParams, in_chans: int) -> ResNet:
     """A pooled-feature ResNet-18 (``num_features == channels[-1]``)."""
-    return ResNet(
+    norm = _group_norm(params.groups) if params.norm == "group" else nn.BatchNorm2d
+    model = ResNet(
         BasicBlock,  # type: ignore[arg-type]  # timm annotates the block class as an instance
         (2, 2, 2, 2),
         num_classes=0,
         in_chans=in_chans,
         channels=tuple(params.channels),
-        stem_width=params.channels[0],
-        norm_layer=_group_norm(params.groups) if params.norm == "group" else nn.BatchNorm2d,
+        norm_layer=norm,
     )
+    if params.stem_width is not None and params.stem_width != model.conv1.out_channels:
+        _narrow_stem(model, params.stem_width, params.channels[0], in_chans, norm)
+    return model
+
+
+def _narrow_stem(model: ResNet, width: int, first_stage: int, in_chans: int, norm) -> None:
+    """Rebuild the stem at ``width`` channels: timm's plain 7x7 stem is 64 wide whatever the stages are, which
+    in a narrow network is the widest, costliest layer (and its max-pool the slowest op) of the whole encoder. The
+    first stage's first block then takes ``width`` inputs (a 1x1 projection only if it differs from the stage)."""
+    stem = nn.Conv2d(in_chans, width, kernel_size=7, stride=2, padding=3, bias=False)
+    model.conv1 = stem  # type: ignore[assignment]  # timm types conv1 as the deep stem's Sequential
+    model.bn1 = norm(width)
+    projection = downsample_conv(width, first_stage, kernel_size=1, norm_layer=norm) if width != first_stage else None
+    first = BasicBlock(width, first_stage, downsample=projection, norm_layer=norm)
+    for m in [stem, *first.modules()]:  # timm's own initialisation for what was replaced
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+    first.zero_init_last()
+    cast(nn.Sequential, model.layer1)[0] = first

@@ -24,6 +24,7 @@ audio_encoder:
       - 512
       norm: group
       groups: 8
+      stem_width: null
     mlp_hidden: 512
     input_pool:
     - 1

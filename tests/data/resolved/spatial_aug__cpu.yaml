@@ -24,6 +24,7 @@ audio_encoder:
       - 128
       norm: group
       groups: 8
+      stem_width: 16
     mlp_hidden: 128
     input_pool:
     - 2
@@ -44,6 +45,7 @@ vision_encoder:
       - 128
       norm: group
       groups: 8
+      stem_width: 16
     weights: null
     mlp_hidden: 0
 fusion:

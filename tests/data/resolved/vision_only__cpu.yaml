@@ -25,6 +25,7 @@ vision_encoder:
       - 128
       norm: group
       groups: 8
+      stem_width: 16
     weights: null
     mlp_hidden: 0
 fusion:

@@ -2,16 +2,18 @@
 # Overlay it on a spec (`--profile cpu`). It adjusts components by name and touches only the components it
 # names, so vision-only stays vision-only and a plugin's component keeps its own parameters (a plugin sizes
 # itself with an overlay of its own). CLIP ViT-B/16 at 224 px becomes a narrow ResNet-18 at 64 px; the
-# spectrogram is average-pooled 2x2 before a narrow ResNet-18.
+# spectrogram is average-pooled 2x2 before a narrow ResNet-18. Both ResNets' 7x7 stems are as narrow as their first
+# stage (16 channels rather than timm's fixed 64): an architecture change, made because the 64-wide stem and its
+# max-pool were a quarter of the training step (bench/train_step.md); runs before 2026-12-15 had the 64-wide stem.
 name_suffix: "@cpu"
 width: 128
 observation: {image_size: 64}
 replace:
   clip_vit: resnet18
 components:
-  resnet18: {backbone: {channels: [16, 32, 64, 128]}}
+  resnet18: {backbone: {channels: [16, 32, 64, 128], stem_width: 16}}
   # the library's audio encoders (all share the spectrogram + ResNet-18 params)
-  stft_magnitude: &audio {backbone: {channels: [16, 32, 64, 128]}, mlp_hidden: 128, input_pool: [2, 2]}
+  stft_magnitude: &audio {backbone: {channels: [16, 32, 64, 128], stem_width: 16}, mlp_hidden: 128, input_pool: [2, 2]}
   stft_mag_phase: *audio
   log_mel: *audio
   mono: *audio
