@@ -6,9 +6,10 @@ never used (from 100000 on) and prints SR / PSR with a 95 % Wilson interval, per
 
     python bench/eval_wide.py runs/demo/policy --episodes 40
 
-``--bf16-weights-everywhere`` puts every convolution of the diffusion head on its bf16 weight copy (normally only
-layers of 512 k weights and more, which the CPU profile's head does not have), to see what the rounding does to
-success on a trained policy; it acts only where the loop would use them: bf16 precision on a native-bf16 CPU.
+``--int8`` runs the diffusion head on int8 weight copies (``head.cpu_weights = "int8"``). ``--pack-every-layer``
+puts every convolution of the head on its packed copy (normally only layers of 512 k weights and more, which the
+CPU profile's head does not have), to see what the rounding does to success on a trained policy; without
+``--int8`` that copy is bf16, and only where the loop would use it (bf16 precision on a native-bf16 CPU).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import argparse
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
-from soundact.heads import bf16_conv
+from soundact.heads import cpu_weights
 from soundact.sim.scenarios import sample_training_scenario
 
 
@@ -27,11 +28,14 @@ def main() -> None:
     ap.add_argument("checkpoint")
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--first-seed", type=int, default=100_000)
-    ap.add_argument("--bf16-weights-everywhere", action="store_true")
+    ap.add_argument("--int8", action="store_true")
+    ap.add_argument("--pack-every-layer", action="store_true")
     a = ap.parse_args()
-    if a.bf16_weights_everywhere:
-        bf16_conv.MIN_PACKED_NUMEL = 0
+    if a.pack_every_layer:
+        cpu_weights.MIN_PACKED_NUMEL = 0
     policy = load_policy(a.checkpoint)
+    if a.int8:
+        policy.head.cpu_weights = "int8"
     scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
     report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
     n = len(report.episodes)

@@ -48,3 +48,33 @@ def test_usage_errors_exit_2(argv):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
+
+
+def _tiny_checkpoint(tmp_path):
+    from helpers import tiny_spec
+    from soundact.checkpoint import save_policy
+    from soundact.policy import SoundActPolicy
+
+    path = tmp_path / "model.safetensors"
+    save_policy(path, SoundActPolicy(tiny_spec()))
+    return path
+
+
+def test_head_weights_and_compile_do_not_combine(tmp_path, capsys):
+    code = main(["eval", str(_tiny_checkpoint(tmp_path)), "--head-weights", "int8", "--compile", "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--compile and --head-weights int8" in err and "Traceback" not in err
+
+
+def test_head_weights_flag_reaches_the_head(tmp_path):
+    import argparse
+
+    from soundact.checkpoint import load_policy
+    from soundact.cli import apply_inference_flags
+
+    policy = load_policy(_tiny_checkpoint(tmp_path))
+    assert policy.head.cpu_weights == "auto"
+    apply_inference_flags(policy, argparse.Namespace(compile=False, head_weights="int8", device="cpu", precision=None))
+    assert policy.head.cpu_weights == "int8"
+    with pytest.raises(ValueError, match="auto, fp32 or int8"):
+        policy.set_head_weights("int4")

@@ -167,6 +167,17 @@ class SoundActPolicy(nn.Module):
         actions = self.head.sample(self.encode(obs), generator=generator)
         return self.normalizer.unnormalize("action", actions.float())
 
+    def set_head_weights(self, kind: str) -> None:
+        """Which weight copies the diffusion head's large convolutions use on a CPU: ``auto`` (bf16 copies under
+        bf16 on a native-bf16 CPU), ``fp32`` or ``int8`` (see ``heads/cpu_weights.py``). A head without packed
+        weights is left as it is."""
+        if kind not in ("auto", "fp32", "int8"):
+            raise ValueError(f"head weights must be auto, fp32 or int8, got {kind!r}")
+        if hasattr(self.head, "cpu_weights"):
+            setattr(self.head, "cpu_weights", kind)  # noqa: B010 - any head class that has the switch
+        elif kind != "auto":
+            log.info("the %s head has no packed weights; %s leaves it as it is", self.spec.head.name, kind)
+
     def compile_for_inference(self, device: str | torch.device = "cpu", precision: str | None = None) -> float:
         """Opt in to the head's compiled denoising step (``DiffusionUnetHead.compile_denoiser``), warmed up under
         the precision evaluation and the runner will use (``precision`` as their flag); returns the seconds the

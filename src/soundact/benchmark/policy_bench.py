@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ..heads.bf16_conv import weight_bytes
+from ..heads.cpu_weights import weight_bytes
 from ..heads.diffusion_unet import DiffusionUnetHead
 from ..policy import SoundActPolicy
 from ..precision import choose_precision
@@ -125,7 +125,7 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
         gf = _flops(run)
         # every denoising step reads the UNet's weights once (its large convolutions' bf16 copies, where the loop
         # uses them); the FiLM projections are read once per chunk
-        packed = isinstance(policy.head, DiffusionUnetHead) and policy.head.uses_bf16_weights(torch.device("cpu"))
+        packed = policy.head.packed_kind(torch.device("cpu")) if isinstance(policy.head, DiffusionUnetHead) else None
         per_step = weight_bytes(policy.head, packed, exclude=".film.") / 1e6
         mb = steps * per_step + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
         head_ms = 1e3 * median(timed(run, repeats))

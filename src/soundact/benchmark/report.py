@@ -92,7 +92,8 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "## Action chunk at batch 1, by part",
         "",
         "Floor = max(FLOPs / the GEMM rate of the precision used, weight bytes / read bandwidth); the head reads its "
-        "UNet weights once per denoising step (its FiLM projections once per chunk). Ratio = measured / floor.",
+        "UNet weights once per denoising step (its FiLM projections once per chunk; in bf16 rows on a native-bf16 CPU its "
+        "large convolutions read their bf16 copies, 2 bytes a weight). Ratio = measured / floor.",
         "",
         "| spec | precision | part | ms | GFLOP | weights read (MB) | floor ms | x floor |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",

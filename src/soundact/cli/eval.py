@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import CliError, add_compile_flag
+from . import CliError, add_inference_flags, apply_inference_flags
 
 
 def run(args) -> int:
@@ -15,8 +15,7 @@ def run(args) -> int:
         policy = load_policy(args.checkpoint, device=args.device)
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
-    if args.compile:
-        policy.compile_for_inference(args.device, args.precision)
+    apply_inference_flags(policy, args)
     settings = list(SETTINGS) if args.setting == "all" else [args.setting]
     for setting in settings:
         report = evaluate(policy, setting, image_size=args.image_size, n_action_steps=args.n_action_steps,
@@ -44,7 +43,7 @@ def add_parser(sub) -> None:
                         "without sound")
     p.add_argument("--out", help="folder for eval-<setting>.json reports")
     p.add_argument("--device", default="cpu")
-    add_compile_flag(p)
+    add_inference_flags(p)
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"],
                    help="inference precision (default: fp32 for an fp32-trained policy, else what this device "
                         "runs natively)")

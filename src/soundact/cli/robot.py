@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import CliError, add_compile_flag
+from . import CliError, add_inference_flags, apply_inference_flags
 
 
 def _prompt(i: int) -> None:
@@ -21,8 +21,7 @@ def _run(args) -> int:
         policy = load_policy(args.checkpoint, device=args.device)
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
-    if args.compile:
-        policy.compile_for_inference(args.device, args.precision)
+    apply_inference_flags(policy, args)
     result = run_policy(policy, rig, use_async=args.use_async, device=args.device, episodes=args.episodes,
                         max_steps=args.max_steps, precision=args.precision,
                         prompt=None if args.no_prompt else _prompt)
@@ -75,7 +74,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-steps", type=int, help="steps per episode (real default: one minute)")
     p.add_argument("--out", help="folder for the run-<setting>.json report (sim rig)")
     p.add_argument("--device", default="cpu")
-    add_compile_flag(p)
+    add_inference_flags(p)
     p.add_argument("--precision", choices=["auto", "fp32", "bf16"])
     p.add_argument("--no-prompt", action="store_true", help="do not wait for Enter before each real episode")
     p.set_defaults(func=_run)

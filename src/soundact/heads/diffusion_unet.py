@@ -30,7 +30,7 @@ from pydantic import Field, PositiveInt, field_validator, model_validator
 from ..precision import native_bf16
 from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
-from .bf16_conv import bf16_weights
+from .cpu_weights import PackedKind, packed_weights
 from .unet1d import ConditionalUnet1D
 
 log = logging.getLogger(__name__)
@@ -150,9 +150,9 @@ class DiffusionUnetHead(ActionHead):
         self._sampler_cls = _SAMPLERS[params.scheduler]
         self._sampler_config = self._scheduler_kwargs(params.scheduler)
         self._compiled_step: Any = None  # set by compile_denoiser (opt-in)
-        # under CPU bf16 autocast on a native-bf16 CPU, the loop's large convolutions use bf16 weight copies;
-        # False keeps the whole loop in fp32 (the reference the fast path is tested and benchmarked against)
-        self.bf16_conv_weights = True
+        # which weight copies the loop's large convolutions use on a CPU (see packed_kind): "auto" (bf16 under
+        # bf16 autocast on a native-bf16 CPU), "int8" (opt-in) or "fp32" (the reference the others are tested against)
+        self.cpu_weights: Literal["auto", "fp32", "int8"] = "auto"
 
     # -- schedulers ------------------------------------------------------------------------------------
     def _scheduler_kwargs(self, kind: str) -> dict[str, Any]:
@@ -191,25 +191,25 @@ class DiffusionUnetHead(ActionHead):
         a 2-core Xeon: the paper-size head 420 ms in fp32 against 610 ms under plain autocast, whose oneDNN bf16
         convolutions are slow at these lengths), while the encoders, which are compute bound, gain from bf16. So on
         a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the large
-        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`uses_bf16_weights`).
+        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`packed_kind`).
         """
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
 
-    def uses_bf16_weights(self, device: torch.device) -> bool:
-        """Whether the loop's large convolutions run as bf16 GEMMs on bf16 weight copies (:mod:`.bf16_conv`).
+    def packed_kind(self, device: torch.device) -> PackedKind | None:
+        """Which packed weight copies the loop's large convolutions run on here (:mod:`.cpu_weights`), if any.
 
-        Only where the caller asked for bf16 (CPU autocast in bf16), the CPU runs bf16 natively (an emulating CPU
-        would be ~100x slower), the step is not compiled (the compiled graph is the fp32 one), and
-        ``bf16_conv_weights`` was not turned off. Everything else in the loop (GroupNorm, Mish, FiLM, the
-        transposed convolutions, the scheduler) stays fp32.
+        ``cpu_weights = "auto"`` (the default): bf16 copies where the caller asked for bf16 (CPU autocast in bf16)
+        and the CPU runs bf16 natively (an emulating CPU would be ~100x slower); ``"int8"``: int8 copies on any
+        CPU (opt-in: coarser rounding); ``"fp32"``: none. Never when the step is compiled (the compiled graph is
+        the fp32 one) or off the CPU. Everything else in the loop (GroupNorm, Mish, FiLM, the small layers, the
+        scheduler) stays fp32.
         """
-        return (
-            self.bf16_conv_weights
-            and self._compiled_step is None
-            and self._fp32_on_cpu(device)
-            and torch.get_autocast_dtype("cpu") == torch.bfloat16
-            and _cpu_has_native_bf16()
-        )
+        if device.type != "cpu" or self._compiled_step is not None or self.cpu_weights == "fp32":
+            return None
+        if self.cpu_weights == "int8":
+            return "int8"
+        bf16 = self._fp32_on_cpu(device) and torch.get_autocast_dtype("cpu") == torch.bfloat16
+        return "bf16" if bf16 and _cpu_has_native_bf16() else None
 
     # -- optional compiled step ------------------------------------------------------------------------
     def compile_denoiser(self, warmup_batch: int | None = 1, **compile_options: Any) -> float:
@@ -304,13 +304,13 @@ class DiffusionUnetHead(ActionHead):
                     x = sched.step(out, t, x, generator=generator).prev_sample.float()
             return x
         fp32 = self._fp32_on_cpu(device)
-        packed = self.uses_bf16_weights(device)
+        packed = self.packed_kind(device)
         ctx = torch.autocast(device_type="cpu", enabled=False) if fp32 else contextlib.nullcontext()
         with ctx:
             # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
             plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
         for i, t in enumerate(sched.timesteps):
-            with ctx, bf16_weights(packed):
+            with ctx, packed_weights(packed):
                 out = self._denoise(x, plan[i])
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()

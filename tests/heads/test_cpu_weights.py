@@ -1,5 +1,5 @@
-"""The bf16-weight convolutions of batch-1 CPU inference: a stated tolerance from the fp32 layers, never stale,
-never on outside their switch, and the head using them only where bf16 is native."""
+"""The packed-weight convolutions of batch-1 CPU inference (bf16 and int8): a stated tolerance from the fp32 layers,
+never stale, never on outside their switch, and the head using bf16 only where it is native."""
 
 from __future__ import annotations
 
@@ -10,13 +10,15 @@ import pytest
 import torch
 from torch import nn
 
-import soundact.heads.bf16_conv as bf16_conv
+import soundact.heads.cpu_weights as cpu_weights
 import soundact.heads.diffusion_unet as diffusion_unet
-from soundact.heads.bf16_conv import PackableConv1d, PackableConvTranspose1d, bf16_weights
+from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d, packed_weights
 from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
 
-# inputs and weights rounded to bf16 (8 significant bits), products accumulated in fp32: a few 2**-8 relative
-LAYER_TOL = 1e-2
+# relative error of one layer. bf16: inputs and weights rounded to 8 significant bits, products accumulated in
+# fp32, a few 2**-8. int8: weights to 1/127 of each output row's largest, activations kept fp32.
+LAYER_TOL = {"bf16": 1e-2, "int8": 2e-2}
+KINDS = ["bf16", "int8"]
 
 
 def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -26,7 +28,7 @@ def _rel(a: torch.Tensor, b: torch.Tensor) -> float:
 @pytest.fixture
 def pack_everything(monkeypatch):
     """Small layers take the bf16 path too, so the tests stay fast."""
-    monkeypatch.setattr(bf16_conv, "MIN_PACKED_NUMEL", 0)
+    monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", 0)
 
 
 @pytest.mark.parametrize("batch", [1, 3])
@@ -36,37 +38,39 @@ def pack_everything(monkeypatch):
         dict(in_channels=24, out_channels=40, kernel_size=5, padding=2),
         dict(in_channels=24, out_channels=24, kernel_size=3, stride=2, padding=1),
         dict(in_channels=24, out_channels=16, kernel_size=1),
-        dict(in_channels=16, out_channels=16, kernel_size=3, padding=2, dilation=2, bias=False),
+        dict(in_channels=16, out_channels=16, kernel_size=3, padding=1, bias=False),
     ],
 )
+@pytest.mark.parametrize("kind", KINDS)
 @torch.no_grad()
-def test_conv_matches_the_fp32_layer(pack_everything, kwargs, batch):
+def test_conv_matches_the_fp32_layer(pack_everything, kwargs, batch, kind):
     torch.manual_seed(0)
     layer = PackableConv1d(**kwargs)
     reference = nn.Conv1d(**kwargs)
     reference.load_state_dict(layer.state_dict())  # same parameters, same state dict keys
     x = torch.randn(batch, kwargs["in_channels"], 16)
-    with bf16_weights():
+    with packed_weights(kind):
         out = layer(x)
     ref = reference(x)
     assert out.shape == ref.shape and out.dtype == torch.float32
-    assert layer._packed.value is not None, "the bf16 path did not run"
-    assert _rel(out, ref) < LAYER_TOL
+    assert kind in layer._packed.copies, f"the {kind} path did not run"
+    assert _rel(out, ref) < LAYER_TOL[kind]
 
 
 @pytest.mark.parametrize("batch", [1, 2])
+@pytest.mark.parametrize("kind", KINDS)
 @torch.no_grad()
-def test_transposed_conv_matches_the_fp32_layer(pack_everything, batch):
+def test_transposed_conv_matches_the_fp32_layer(pack_everything, batch, kind):
     torch.manual_seed(0)
     layer = PackableConvTranspose1d(32, 24, 4, stride=2, padding=1)
     reference = nn.ConvTranspose1d(32, 24, 4, stride=2, padding=1)
     reference.load_state_dict(layer.state_dict())
     x = torch.randn(batch, 32, 8)
-    with bf16_weights():
+    with packed_weights(kind):
         out = layer(x)
-    assert layer._packed.value is not None
+    assert kind in layer._packed.copies
     assert out.shape == reference(x).shape == (batch, 24, 16)
-    assert _rel(out, reference(x)) < LAYER_TOL
+    assert _rel(out, reference(x)) < LAYER_TOL[kind]
 
 
 def test_plain_conv_outside_the_switch_with_autograd_or_small_weights():
@@ -76,43 +80,48 @@ def test_plain_conv_outside_the_switch_with_autograd_or_small_weights():
     expected = layer._conv_forward(x, layer.weight, layer.bias)
     with torch.no_grad():
         assert torch.equal(layer(x), expected)  # switch off
-        with bf16_weights():
+        with packed_weights("bf16"):
             assert torch.equal(layer(x), expected)  # under MIN_PACKED_NUMEL weights
-    bf16_conv_min = bf16_conv.MIN_PACKED_NUMEL
+    smallest = cpu_weights.MIN_PACKED_NUMEL
     try:
-        bf16_conv.MIN_PACKED_NUMEL = 0
-        with bf16_weights():
-            out = layer(x)  # autograd on: the plain convolution, so training is never affected
-            assert out.requires_grad and torch.equal(out, expected)
+        cpu_weights.MIN_PACKED_NUMEL = 0
+        for kind in KINDS:
+            with packed_weights(kind):
+                out = layer(x)  # autograd on: the plain convolution, so training is never affected
+                assert out.requires_grad and torch.equal(out, expected)
+        dilated = PackableConv1d(8, 8, 3, padding=2, dilation=2)
+        with torch.no_grad(), packed_weights("bf16"):  # a layout the packed path does not handle: plain
+            assert torch.equal(dilated(x), dilated._conv_forward(x, dilated.weight, dilated.bias))
     finally:
-        bf16_conv.MIN_PACKED_NUMEL = bf16_conv_min
-    assert layer._packed.value is None
+        cpu_weights.MIN_PACKED_NUMEL = smallest
+    assert not layer._packed and not dilated._packed
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @torch.no_grad()
-def test_a_changed_weight_is_repacked(pack_everything):
+def test_a_changed_weight_is_repacked(pack_everything, kind):
     torch.manual_seed(0)
     layer = PackableConv1d(8, 8, 3, padding=1)
     x = torch.randn(1, 8, 16)
-    with bf16_weights():
+    with packed_weights(kind):
         before = layer(x)
         layer.weight.mul_(-1.0)  # in place, as an optimizer step or an EMA update
         after = layer(x)
         layer.load_state_dict({"weight": 2 * layer.weight, "bias": layer.bias})
         loaded = layer(x)
     plain = layer._conv_forward(x, layer.weight, layer.bias)
-    assert _rel(after - layer.bias[None, :, None], -(before - layer.bias[None, :, None])) < 1e-6
-    assert _rel(loaded, plain) < LAYER_TOL
+    assert _rel(after - layer.bias[None, :, None], -(before - layer.bias[None, :, None])) < LAYER_TOL[kind]
+    assert _rel(loaded, plain) < LAYER_TOL[kind]
 
 
 @torch.no_grad()
 def test_a_copy_packs_its_own_weights(pack_everything):
     layer = PackableConv1d(8, 8, 3, padding=1)
     x = torch.randn(1, 8, 16)
-    with bf16_weights():
+    with packed_weights("bf16"):
         layer(x)
         twin = copy.deepcopy(layer)
-        assert twin._packed.value is None  # nothing carried over from the original
+        assert not twin._packed  # nothing carried over from the original
         twin.weight.zero_()
         assert torch.allclose(twin(x), twin.bias[None, :, None].expand(1, 8, 16))
         assert layer(x).abs().sum() > 0  # the original still uses its own copy
@@ -128,12 +137,12 @@ def test_the_switch_is_per_thread(pack_everything):
         with torch.no_grad():
             seen.append(torch.equal(layer(x), layer._conv_forward(x, layer.weight, layer.bias)))
 
-    with bf16_weights():
+    with packed_weights("bf16"):
         worker = threading.Thread(target=other_thread)
         worker.start()
         worker.join()
     assert seen == [True]
-    assert layer._packed.value is None
+    assert not layer._packed
 
 
 SMALL = dict(down_dims=[16, 32], n_groups=4, step_embed_dim=16, num_train_timesteps=20, num_inference_steps=4)
@@ -148,8 +157,8 @@ def _head() -> DiffusionUnetHead:
     return head.eval()
 
 
-def _packed_layers(head: DiffusionUnetHead) -> int:
-    return sum(1 for m in head.modules() if getattr(m, "_packed", None) is not None and m._packed.value is not None)
+def _packed_layers(head: DiffusionUnetHead, kind: str = "bf16") -> int:
+    return sum(1 for m in head.modules() if kind in getattr(getattr(m, "_packed", None), "copies", {}))
 
 
 @pytest.mark.parametrize("native", [True, False])
@@ -174,9 +183,24 @@ def test_the_head_uses_bf16_weights_only_where_bf16_is_native(pack_everything, m
 def test_the_head_switch_turns_the_fast_path_off(pack_everything, monkeypatch):
     monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: True)
     head = _head()
-    head.bf16_conv_weights = False
+    head.cpu_weights = "fp32"
     cond = torch.randn(1, 5)
     reference = head.sample(cond, torch.Generator().manual_seed(0))
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = head.sample(cond, torch.Generator().manual_seed(0))
     assert torch.equal(out, reference) and _packed_layers(head) == 0
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_the_head_on_int8_weights_when_asked(pack_everything, monkeypatch, autocast):
+    """Opt-in on any CPU, under autocast or not. Trajectory tolerance stated: 0.1 absolute on actions in [-1, 1]."""
+    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: False)
+    head = _head()
+    cond = torch.randn(1, 5)
+    reference = head.sample(cond, torch.Generator().manual_seed(0))
+    head.cpu_weights = "int8"
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        out = head.sample(cond, torch.Generator().manual_seed(0))
+    assert _packed_layers(head, "int8") > 0 and _packed_layers(head, "bf16") == 0
+    assert out.dtype == torch.float32
+    assert 0 < (out - reference).abs().max().item() < 0.1

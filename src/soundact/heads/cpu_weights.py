@@ -1,0 +1,205 @@
+"""Convolutions that run batch-1 CPU inference on a packed bf16 or int8 copy of their weights.
+
+Why: at batch 1 the UNet's convolutions see 4 to 16 time steps, so each is a matrix-vector-like product bound by
+reading its weights. oneDNN's bf16 convolution is *slower* than its fp32 one at these lengths (measured on a
+2-core AMX Xeon: a 1024-channel kernel-5 conv over 4 steps, 0.90 ms in fp32 against 1.22 ms in bf16), but the
+same product written as im2col plus one bf16 GEMM reads half the bytes and takes 0.3 to 0.4 ms. int8 weights
+(symmetric, one scale per output channel; activations stay fp32) read a quarter.
+
+A layer keeps such a copy, laid out as the GEMM wants it, and uses it where the caller turns it on with
+:func:`packed_weights`; everywhere else (training, fp32 inference, autograd) it is a plain ``nn.Conv1d`` or
+``nn.ConvTranspose1d`` with the same parameters and state dict.
+
+The copy is rebuilt whenever the weight changes: it is keyed on the weight's storage and its in-place version
+counter, which optimizer steps, EMA updates and ``load_state_dict`` all bump. Layers too small to gain (under
+:data:`MIN_PACKED_NUMEL` weights) stay in fp32: there the casts cost more than the bytes saved.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from contextvars import ContextVar
+from typing import Any, Literal, cast
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+PackedKind = Literal["bf16", "int8"]
+
+# measured on a 2-core AMX Xeon, one layer at batch 1: a 512->256 kernel-5 conv (655 k weights) runs 1.9x faster
+# in bf16, a 256-channel one (328 k) only 1.1x, a 128-channel one (82 k) 2x slower. The line sits above the
+# 256-channel layers, so the CPU profile's head (at most 328 k per layer; no faster either way) keeps its exact
+# fp32 numbers.
+MIN_PACKED_NUMEL = 1 << 19
+
+_KIND: ContextVar[PackedKind | None] = ContextVar("soundact_packed_conv_weights", default=None)
+
+
+@contextlib.contextmanager
+def packed_weights(kind: PackedKind | None) -> Iterator[None]:
+    """Within this block, in this thread only, the layers here run on their ``kind`` weight copy (``None``: the
+    plain layers). Inference only: with autograd on they stay plain convolutions."""
+    token = _KIND.set(kind)
+    try:
+        yield
+    finally:
+        _KIND.reset(token)
+
+
+def _packed_kind(layer: nn.Conv1d | nn.ConvTranspose1d, x: torch.Tensor) -> PackedKind | None:
+    kind = _KIND.get()
+    if (
+        kind is None
+        or torch.is_grad_enabled()
+        or x.device.type != "cpu"
+        or x.ndim != 3
+        or layer.weight.numel() < MIN_PACKED_NUMEL
+        or layer.groups != 1
+        or layer.padding_mode != "zeros"
+        or not isinstance(layer.padding, tuple)
+        or layer.dilation != (1,)
+    ):
+        return None
+    return kind
+
+
+class _Packed:
+    """A layer's packed weight copies, one per kind, each rebuilt when the weight changes."""
+
+    def __init__(self) -> None:
+        self.copies: dict[str, tuple[tuple[int, int], Any]] = {}
+
+    def get(self, kind: str, weight: torch.Tensor, build: Callable[[torch.Tensor], Any]) -> Any:
+        key = (weight.data_ptr(), weight._version)
+        cached = self.copies.get(kind)
+        if cached is None or cached[0] != key:
+            cached = (key, build(weight.detach()))
+            self.copies[kind] = cached
+        return cached[1]
+
+    def __bool__(self) -> bool:
+        return bool(self.copies)
+
+    def __deepcopy__(self, memo: dict) -> _Packed:
+        return _Packed()  # a copied layer (an EMA model) has weights of its own: it packs them itself
+
+    def __getstate__(self) -> dict:
+        return {"copies": {}}
+
+
+def _int8_matrix(matrix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(int8 ``matrix``, fp32 scale per row): symmetric, each row's largest magnitude maps to 127."""
+    matrix = matrix.float()
+    scale = matrix.abs().amax(dim=1).clamp_min(1e-12) / 127.0
+    q = torch.round(matrix / scale[:, None]).clamp_(-127, 127).to(torch.int8).contiguous()
+    return q, scale.contiguous()
+
+
+def _int8_matmul(rows: torch.Tensor, packed: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """``rows @ matrix.T`` from the int8 copy: ATen's weight-only int8 kernel (the one torchao's int8 weight-only
+    mode calls) reads the int8 weights and scales each output by its row's scale; activations stay fp32."""
+    q, scale = packed
+    return torch._weight_int8pack_mm(rows.contiguous(), q, scale)
+
+
+class PackableConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (same parameters, same state dict) with the packed fast paths described above."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._packed = _Packed()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        kind = _packed_kind(self, x)
+        if kind is None:
+            return super().forward(x)
+        return self._bf16_forward(x) if kind == "bf16" else self._int8_forward(x)
+
+    def _windows(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, C, L_out, k]``: the k taps each output step reads, zero-padded as the layer pads."""
+        (k,), (stride,) = self.kernel_size, self.stride
+        pad = cast(tuple[int, ...], self.padding)[0]  # a tuple: "same"/"valid" strings never reach this path
+        if pad:
+            x = F.pad(x, (pad, pad))
+        return x.unsqueeze(-1) if k == 1 and stride == 1 else x.unfold(2, k, stride)
+
+    def _bf16_forward(self, x: torch.Tensor) -> torch.Tensor:
+        weight = self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).to(torch.bfloat16))
+        windows = self._windows(x.to(torch.bfloat16))
+        batch, channels, length, k = windows.shape
+        bias = self.bias
+        if batch == 1:  # the control loop's case: no batch reordering at all
+            cols = windows[0].transpose(1, 2).reshape(channels * k, length)  # rows (channel, tap), as the weight
+            out = torch.mm(weight, cols).to(x.dtype)
+            if bias is not None:
+                out += bias.detach().to(out.dtype).unsqueeze(1)
+            return out.unsqueeze(0)
+        cols = windows.permute(1, 3, 0, 2).reshape(channels * k, batch * length)
+        out = torch.mm(weight, cols).to(x.dtype).reshape(-1, batch, length).transpose(0, 1)
+        if bias is not None:
+            out = out + bias.detach().to(out.dtype)[None, :, None]
+        return out.contiguous()
+
+    def _int8_forward(self, x: torch.Tensor) -> torch.Tensor:
+        packed = self._packed.get("int8", self.weight, lambda w: _int8_matrix(w.reshape(w.shape[0], -1)))
+        windows = self._windows(x.float())
+        batch, channels, length, k = windows.shape
+        rows = windows.permute(0, 2, 1, 3).reshape(batch * length, channels * k)  # one row per output step
+        out = _int8_matmul(rows, packed)  # [B * L, out]
+        if self.bias is not None:
+            out += self.bias.detach().float()
+        return out.reshape(batch, length, -1).transpose(1, 2).contiguous().to(x.dtype)
+
+
+class PackableConvTranspose1d(nn.ConvTranspose1d):
+    """``nn.ConvTranspose1d`` with the same fast paths: one GEMM to every (output channel, tap) column, then
+    ``fold`` adds the overlapping taps into place (the transposed convolution's col2im)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._packed = _Packed()
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        kind = _packed_kind(self, x) if output_size is None and self.output_padding == (0,) else None
+        if kind is None:
+            return super().forward(x, output_size)
+        # the weight [in, out, k] as a matrix with one row per (output channel, tap)
+        if kind == "bf16":
+            weight = self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).t().to(torch.bfloat16))
+            batch, channels, length = x.shape
+            xb = x.to(torch.bfloat16).transpose(0, 1).reshape(channels, batch * length)
+            cols = torch.mm(weight, xb).to(x.dtype).reshape(-1, batch, length).transpose(0, 1)  # [B, out * k, L]
+        else:
+            packed = self._packed.get("int8", self.weight, lambda w: _int8_matrix(w.reshape(w.shape[0], -1).t()))
+            batch, channels, length = x.shape
+            rows = x.float().transpose(1, 2).reshape(batch * length, channels)
+            cols = _int8_matmul(rows, packed).reshape(batch, length, -1).transpose(1, 2).to(x.dtype)
+        return self._fold(cols, length)
+
+    def _fold(self, cols: torch.Tensor, length: int) -> torch.Tensor:
+        (k,), (stride,) = self.kernel_size, self.stride
+        pad = cast(tuple[int, ...], self.padding)[0]
+        out_len = (length - 1) * stride - 2 * pad + k
+        out = F.fold(cols, output_size=(1, out_len), kernel_size=(1, k), stride=(1, stride), padding=(0, pad))
+        out = out.squeeze(2)  # [B, out, L_out]
+        if self.bias is not None:
+            out = out + self.bias.detach().to(out.dtype)[None, :, None]
+        return out
+
+
+def weight_bytes(module: nn.Module, kind: PackedKind | None, exclude: str | None = None) -> int:
+    """Bytes of parameters one forward pass of ``module`` reads: the weights of layers that take the ``kind`` path
+    at its size (2 bytes bf16, 1 byte int8), everything else at its stored size (for the benchmark's floors)."""
+    size = {"bf16": 2, "int8": 1}.get(kind or "")
+    packed = {
+        id(m.weight)
+        for m in module.modules()
+        if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and m.weight.numel() >= MIN_PACKED_NUMEL
+    }
+    return sum(
+        p.numel() * (size if id(p) in packed and size else p.element_size())
+        for name, p in module.named_parameters()
+        if exclude is None or exclude not in name
+    )
