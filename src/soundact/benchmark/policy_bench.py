@@ -91,8 +91,10 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
                if exclude is None or exclude not in n) / 1e6
 
 
-def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5) -> list[PartTiming]:
+def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
+                head_weights: str = "auto") -> list[PartTiming]:
     policy = _fitted_policy(spec).eval()
+    policy.set_head_weights(head_weights)
     obs = random_batch(spec, 1)
     peak = floors.peak_gflops(precision) * 1e9
     bw = floors.read_gbps * 1e9
@@ -167,8 +169,10 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
-               repeats: int = 5, train_repeats: int = 3) -> SpecTiming:
-    out = SpecTiming(spec.name, precision, chunk_parts(spec, floors, precision, repeats))
+               repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto") -> SpecTiming:
+    """``head_weights="int8"`` (chunk only; training is the same) labels its rows ``<precision>, int8 head``."""
+    label = precision if head_weights == "auto" else f"{precision}, {head_weights} head"
+    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights))
     if train_batch:
         out.train_batch = train_batch
         out.train_step_s, out.train_floor_s = train_throughput(spec, floors, precision, train_batch, train_repeats)

@@ -93,7 +93,8 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "",
         "Floor = max(FLOPs / the GEMM rate of the precision used, weight bytes / read bandwidth); the head reads its "
         "UNet weights once per denoising step (its FiLM projections once per chunk; in bf16 rows on a native-bf16 CPU its "
-        "large convolutions read their bf16 copies, 2 bytes a weight). Ratio = measured / floor.",
+        "large convolutions read their bf16 copies, 2 bytes a weight; in int8-head rows their int8 copies, 1 byte). "
+        "Ratio = measured / floor.",
         "",
         "| spec | precision | part | ms | GFLOP | weights read (MB) | floor ms | x floor |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
@@ -169,6 +170,10 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             log(f"{spec.name} ({precision}): chunk parts, then training at batch {batch} ...")
             timings.append(bench_spec(spec, floors, precision=precision, train_batch=batch,
                                       repeats=repeats if not quick else 3, train_repeats=3 if not quick else 2))
+        if not quick:  # the opt-in int8 head, the reduced-bytes path of CPUs without native bf16
+            log(f"{spec.name} (fp32, int8 head): chunk parts ...")
+            timings.append(bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=repeats,
+                                      head_weights="int8"))
     log("simulator ...")
     sims = sim_speed(60 if quick else 150)
     lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
