@@ -16,8 +16,8 @@ from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d, 
 from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
 
 # relative error of one layer. bf16: inputs and weights rounded to 8 significant bits, products accumulated in
-# fp32, a few 2**-8. int8: weights to 1/127 of each output row's largest, activations kept fp32.
-LAYER_TOL = {"bf16": 1e-2, "int8": 2e-2}
+# fp32, a few 2**-8. int8: weights to 1/127 of each output row's largest, activations to 7 bits per call.
+LAYER_TOL = {"bf16": 1e-2, "int8": 4e-2}
 KINDS = ["bf16", "int8"]
 
 
@@ -204,3 +204,20 @@ def test_the_head_on_int8_weights_when_asked(pack_everything, monkeypatch, autoc
     assert _packed_layers(head, "int8") > 0 and _packed_layers(head, "bf16") == 0
     assert out.dtype == torch.float32
     assert 0 < (out - reference).abs().max().item() < 0.1
+
+
+@torch.no_grad()
+def test_int8_unavailable_falls_back_to_fp32_with_one_warning(pack_everything, monkeypatch, caplog):
+    def no_engine(*args, **kwargs):
+        raise RuntimeError("Didn't find engine for operation quantized::linear_prepack NoQEngine")
+
+    monkeypatch.setattr(cpu_weights, "_int8_unavailable", None)
+    monkeypatch.setattr(torch.ops.quantized, "linear_prepack", no_engine)
+    layers = [PackableConv1d(8, 8, 3, padding=1), PackableConv1d(8, 8, 3, padding=1)]
+    x = torch.randn(1, 8, 16)
+    with caplog.at_level("WARNING", logger="soundact.heads.cpu_weights"), packed_weights("int8"):
+        outs = [layer(x) for layer in layers]
+    for layer, out in zip(layers, outs):
+        assert torch.equal(out, layer._conv_forward(x, layer.weight, layer.bias))
+    warned = [r for r in caplog.records if "int8 head weights are unavailable" in r.getMessage()]
+    assert len(warned) == 1 and "NoQEngine" in warned[0].getMessage()

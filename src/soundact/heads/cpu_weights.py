@@ -4,7 +4,8 @@ Why: at batch 1 the UNet's convolutions see 4 to 16 time steps, so each is a mat
 reading its weights. oneDNN's bf16 convolution is *slower* than its fp32 one at these lengths (measured on a
 2-core AMX Xeon: a 1024-channel kernel-5 conv over 4 steps, 0.90 ms in fp32 against 1.22 ms in bf16), but the
 same product written as im2col plus one bf16 GEMM reads half the bytes and takes 0.3 to 0.4 ms. int8 weights
-(symmetric, one scale per output channel; activations stay fp32) read a quarter.
+(symmetric, one scale per output channel; activations quantised per call by fbgemm's dynamic linear) read a
+quarter.
 
 A layer keeps such a copy, laid out as the GEMM wants it, and uses it where the caller turns it on with
 :func:`packed_weights`; everywhere else (training, fp32 inference, autograd) it is a plain ``nn.Conv1d`` or
@@ -18,6 +19,8 @@ counter, which optimizer steps, EMA updates and ``load_state_dict`` all bump. La
 from __future__ import annotations
 
 import contextlib
+import logging
+import warnings
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 from typing import Any, Literal, cast
@@ -33,6 +36,9 @@ PackedKind = Literal["bf16", "int8"]
 # 256-channel layers, so the CPU profile's head (at most 328 k per layer; no faster either way) keeps its exact
 # fp32 numbers.
 MIN_PACKED_NUMEL = 1 << 19
+
+log = logging.getLogger(__name__)
+_int8_unavailable: str | None = None  # why this torch cannot pack int8 weights, once found
 
 _KIND: ContextVar[PackedKind | None] = ContextVar("soundact_packed_conv_weights", default=None)
 
@@ -89,19 +95,30 @@ class _Packed:
         return {"copies": {}}
 
 
-def _int8_matrix(matrix: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(int8 ``matrix``, fp32 scale per row): symmetric, each row's largest magnitude maps to 127."""
-    matrix = matrix.float()
-    scale = matrix.abs().amax(dim=1).clamp_min(1e-12) / 127.0
-    q = torch.round(matrix / scale[:, None]).clamp_(-127, 127).to(torch.int8).contiguous()
-    return q, scale.contiguous()
+def _int8_matrix(matrix: torch.Tensor) -> Any:
+    """torch's packed int8 weight (fbgemm on x86, qnnpack on ARM) for ``x @ matrix.T``: symmetric, one scale per
+    output row. ``None`` if this torch cannot pack one (a build without a quantized engine, or a torch that has
+    dropped the API, which 2.14 marks deprecated in favour of torchao); the layer then stays fp32, said once."""
+    global _int8_unavailable
+    matrix = matrix.float().contiguous()
+    scale = (matrix.abs().amax(dim=1).clamp_min(1e-12) / 127.0).double()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # the deprecation notice of quantized tensors (see above)
+            q = torch.quantize_per_channel(matrix, scale, torch.zeros(len(scale), dtype=torch.long), 0, torch.qint8)
+            return torch.ops.quantized.linear_prepack(q, None)
+    except (RuntimeError, AttributeError, NotImplementedError) as exc:
+        if _int8_unavailable is None:
+            _int8_unavailable = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0][:160] if str(exc).strip() else ''}"
+            log.warning("int8 head weights are unavailable in this torch (%s); those layers run fp32", _int8_unavailable)
+        return None
 
 
-def _int8_matmul(rows: torch.Tensor, packed: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-    """``rows @ matrix.T`` from the int8 copy: ATen's weight-only int8 kernel (the one torchao's int8 weight-only
-    mode calls) reads the int8 weights and scales each output by its row's scale; activations stay fp32."""
-    q, scale = packed
-    return torch._weight_int8pack_mm(rows.contiguous(), q, scale)
+def _int8_matmul(rows: torch.Tensor, packed: Any) -> torch.Tensor:
+    """``rows @ matrix.T`` from the packed int8 weight: fbgemm's dynamic linear quantises ``rows`` per call (one
+    scale per call) and accumulates in int32. ``reduce_range``: 7-bit activations, which fbgemm needs on CPUs
+    without VNNI (AVX2) to keep its int16 pair sums from saturating."""
+    return torch.ops.quantized.linear_dynamic(rows.contiguous(), packed, True)
 
 
 class PackableConv1d(nn.Conv1d):
@@ -144,6 +161,8 @@ class PackableConv1d(nn.Conv1d):
 
     def _int8_forward(self, x: torch.Tensor) -> torch.Tensor:
         packed = self._packed.get("int8", self.weight, lambda w: _int8_matrix(w.reshape(w.shape[0], -1)))
+        if packed is None:
+            return super().forward(x)
         windows = self._windows(x.float())
         batch, channels, length, k = windows.shape
         rows = windows.permute(0, 2, 1, 3).reshape(batch * length, channels * k)  # one row per output step
@@ -173,6 +192,8 @@ class PackableConvTranspose1d(nn.ConvTranspose1d):
             cols = torch.mm(weight, xb).to(x.dtype).reshape(-1, batch, length).transpose(0, 1)  # [B, out * k, L]
         else:
             packed = self._packed.get("int8", self.weight, lambda w: _int8_matrix(w.reshape(w.shape[0], -1).t()))
+            if packed is None:
+                return super().forward(x, output_size)
             batch, channels, length = x.shape
             rows = x.float().transpose(1, 2).reshape(batch * length, channels)
             cols = _int8_matmul(rows, packed).reshape(batch, length, -1).transpose(1, 2).to(x.dtype)
