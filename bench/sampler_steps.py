@@ -5,6 +5,9 @@ the model trained with the DDPM forward process), then each variant runs the sam
 episodes as bench/eval_wide.py. Prints a markdown table (with 95 % Wilson intervals) and writes it to --out.
 
     python bench/sampler_steps.py runs/demo/policy --episodes 40 --out bench/sampler_steps.md
+
+Several checkpoints (one per training seed, say) are run one after another on the same episodes, and a last table
+pools each sampler's episodes over them; ``--variants ddim:16 dpm_solver:4`` picks the samplers.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from soundact.benchmark.floors import cpu_model
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
@@ -50,27 +54,47 @@ def head_ms(policy, repeats: int = 9) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint")
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--variants", nargs="+", metavar="SAMPLER:STEPS",
+                    help="default: " + " ".join(f"{s}:{n}" for s, n in VARIANTS))
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--first-seed", type=int, default=100_000)
     ap.add_argument("--out", default="bench/sampler_steps.md")
     a = ap.parse_args()
-    base = load_policy(a.checkpoint).eval()
+    variants = VARIANTS if not a.variants else [(v.split(":")[0], int(v.split(":")[1])) for v in a.variants]
+    for scheduler, _ in variants:
+        if scheduler not in _SAMPLERS:
+            ap.error(f"unknown sampler {scheduler!r}; known: {', '.join(_SAMPLERS)}")
     scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
-    rows = ["| sampler | steps | head ms / chunk | SR | 95 % interval | PSR |", "| --- | ---: | ---: | ---: | --- | ---: |"]
-    for scheduler, steps in VARIANTS:
-        policy = with_sampler(base, scheduler, steps)
-        ms = head_ms(policy)
-        report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
-        n = len(report.episodes)
-        k = sum(e.success for e in report.episodes)
-        kp = sum(e.precise_success for e in report.episodes)
-        lo, hi = wilson(k, n)
-        rows.append(f"| {scheduler} | {steps} | {ms:.1f} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} | {kp / n:.2f} |")
-        print(rows[-1], flush=True)
-    text = (f"# Sampler steps against success\n\nWritten by `python bench/sampler_steps.py {a.checkpoint} --episodes "
-            f"{a.episodes}`: {a.episodes} fresh in-distribution episodes (seeds from {a.first_seed}), the same for "
-            f"every row; head time at batch 1, median of 9.\n\n" + "\n".join(rows) + "\n")
+    header = ["| checkpoint | sampler | steps | head ms / chunk | SR | 95 % interval | PSR |",
+              "| --- | --- | ---: | ---: | ---: | --- | ---: |"]
+    rows, pooled = list(header), {v: [0, 0, 0] for v in variants}
+    for checkpoint in a.checkpoints:
+        base = load_policy(checkpoint).eval()
+        for scheduler, steps in variants:
+            policy = with_sampler(base, scheduler, steps)
+            ms = head_ms(policy)
+            report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
+            n = len(report.episodes)
+            k = sum(e.success for e in report.episodes)
+            kp = sum(e.precise_success for e in report.episodes)
+            for i, x in enumerate((k, kp, n)):
+                pooled[(scheduler, steps)][i] += x
+            lo, hi = wilson(k, n)
+            rows.append(f"| {checkpoint} | {scheduler} | {steps} | {ms:.1f} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} "
+                        f"| {kp / n:.2f} |")
+            print(rows[-1], flush=True)
+    if len(a.checkpoints) > 1:
+        rows += ["", "Pooled over the checkpoints:", "", "| sampler | steps | SR | 95 % interval | PSR |",
+                 "| --- | ---: | ---: | --- | ---: |"]
+        for (scheduler, steps), (k, kp, n) in pooled.items():
+            lo, hi = wilson(k, n)
+            rows.append(f"| {scheduler} | {steps} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} | {kp / n:.2f} |")
+    command = " ".join(["python bench/sampler_steps.py", *a.checkpoints, "--episodes", str(a.episodes)]
+                       + (["--variants", *a.variants] if a.variants else []))
+    text = (f"# Sampler steps against success\n\nWritten by `{command}` on {cpu_model()} "
+            f"({torch.backends.cpu.get_cpu_capability()}): {a.episodes} fresh in-distribution episodes (seeds from "
+            f"{a.first_seed}), the same for every row; head time at batch 1, median of 9.\n\n" + "\n".join(rows) + "\n")
     Path(a.out).write_text(text)
     print(text)
 
