@@ -65,9 +65,9 @@ head:
     kernel_size: 5
     n_groups: 4
     step_embed_dim: 128
-    scheduler: ddim
+    scheduler: dpm_solver
     num_train_timesteps: 50
-    num_inference_steps: 16
+    num_inference_steps: 4
     beta_schedule: squaredcos_cap_v2
     beta_start: 0.0001
     beta_end: 0.02

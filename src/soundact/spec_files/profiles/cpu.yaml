@@ -21,7 +21,10 @@ components:
   paper_attention: *fusion
   # predicting the clean trajectory ("sample") picked up the conditioning in fewer steps than predicting the
   # noise in early probes on the simulator (docs/results.md); the demo's 0.9 was measured with it
-  diffusion_unet: {down_dims: [64, 128, 256], prediction_type: sample}
+  # DPM-Solver++ in 4 steps samples the same trained model as DDIM in 16 (same DDPM training), 2.5x faster
+  # per chunk; over three training seeds on 40 fresh episodes each it scored SR 0.83 (100/120) against DDIM 16's
+  # 0.81 (97/120), PSR 0.62 against 0.49 (bench/sampler_steps_3seeds.md). The paper's spec keeps DDIM 16.
+  diffusion_unet: {down_dims: [64, 128, 256], prediction_type: sample, scheduler: dpm_solver, num_inference_steps: 4}
   # milder distractor noise (SNR 5..20 dB rather than -5..15): with a few minutes of training the full level
   # drowns the level-difference cue before the policy has learned it
   spatial_noise: {level_range: [5.0, 20.0]}
