@@ -161,17 +161,24 @@ def _packed_layers(head: DiffusionUnetHead, kind: str = "bf16") -> int:
     return sum(1 for m in head.modules() if kind in getattr(getattr(m, "_packed", None), "copies", {}))
 
 
+def _fp32_and_under_autocast(head: DiffusionUnetHead, autocast: bool = True, cpu_weights: str = "auto"):
+    """(the fp32 trajectory, the same draw with ``cpu_weights`` under CPU bf16 autocast or not)."""
+    cond = torch.randn(1, 5)
+    reference = head.sample(cond, torch.Generator().manual_seed(0))
+    assert _packed_layers(head) == 0 and _packed_layers(head, "int8") == 0  # fp32 precision: nothing packed
+    head.cpu_weights = cpu_weights
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        out = head.sample(cond, torch.Generator().manual_seed(0))
+    assert out.dtype == torch.float32
+    return reference, out
+
+
 @pytest.mark.parametrize("native", [True, False])
 def test_the_head_uses_bf16_weights_only_where_bf16_is_native(pack_everything, monkeypatch, native):
     """Trajectory tolerance stated: 0.05 absolute on actions normalised to [-1, 1], after every step's rounding."""
     monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: native)
     head = _head()
-    cond = torch.randn(1, 5)
-    reference = head.sample(cond, torch.Generator().manual_seed(0))
-    assert _packed_layers(head) == 0  # fp32 precision: nothing packed
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        fast = head.sample(cond, torch.Generator().manual_seed(0))
-    assert fast.dtype == torch.float32
+    reference, fast = _fp32_and_under_autocast(head)
     if native:
         assert _packed_layers(head) > 0
         assert (fast - reference).abs().max().item() < 0.05
@@ -183,11 +190,7 @@ def test_the_head_uses_bf16_weights_only_where_bf16_is_native(pack_everything, m
 def test_the_head_switch_turns_the_fast_path_off(pack_everything, monkeypatch):
     monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: True)
     head = _head()
-    head.cpu_weights = "fp32"
-    cond = torch.randn(1, 5)
-    reference = head.sample(cond, torch.Generator().manual_seed(0))
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        out = head.sample(cond, torch.Generator().manual_seed(0))
+    reference, out = _fp32_and_under_autocast(head, cpu_weights="fp32")
     assert torch.equal(out, reference) and _packed_layers(head) == 0
 
 
@@ -196,13 +199,8 @@ def test_the_head_on_int8_weights_when_asked(pack_everything, monkeypatch, autoc
     """Opt-in on any CPU, under autocast or not. Trajectory tolerance stated: 0.1 absolute on actions in [-1, 1]."""
     monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: False)
     head = _head()
-    cond = torch.randn(1, 5)
-    reference = head.sample(cond, torch.Generator().manual_seed(0))
-    head.cpu_weights = "int8"
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-        out = head.sample(cond, torch.Generator().manual_seed(0))
+    reference, out = _fp32_and_under_autocast(head, autocast, cpu_weights="int8")
     assert _packed_layers(head, "int8") > 0 and _packed_layers(head, "bf16") == 0
-    assert out.dtype == torch.float32
     assert 0 < (out - reference).abs().max().item() < 0.1
 
 
