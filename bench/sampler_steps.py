@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from soundact.benchmark.floors import cpu_model
+from soundact.benchmark.floors import cpu_label
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
@@ -92,8 +92,7 @@ def main() -> None:
             rows.append(f"| {scheduler} | {steps} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} | {kp / n:.2f} |")
     command = " ".join(["python bench/sampler_steps.py", *a.checkpoints, "--episodes", str(a.episodes)]
                        + (["--variants", *a.variants] if a.variants else []))
-    text = (f"# Sampler steps against success\n\nWritten by `{command}` on {cpu_model()} "
-            f"({torch.backends.cpu.get_cpu_capability()}): {a.episodes} fresh in-distribution episodes (seeds from "
+    text = (f"# Sampler steps against success\n\nWritten by `{command}` on {cpu_label()}: {a.episodes} fresh in-distribution episodes (seeds from "
             f"{a.first_seed}), the same for every row; head time at batch 1, median of 9.\n\n" + "\n".join(rows) + "\n")
     Path(a.out).write_text(text)
     print(text)

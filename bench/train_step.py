@@ -1,7 +1,9 @@
-"""The training step's optimizer, EMA and gradient clip: the per-tensor loops against the fused/foreach kernels.
+"""The CPU profile's training step before and after its two speed changes, side by side.
 
-Both variants train the same CPU-profile policy on the same random batch, built in one process and timed in
-interleaved rounds (so drift hits both alike), at the precision ``auto`` picks here and in fp32. Prints a markdown
+Three variants train the CPU-profile policy on the same random batch: timm's 64-wide ResNet stems with the
+per-tensor optimizer, EMA and clip loops (the step before 2026-12-15); the same stems with the fused/foreach
+kernels; and the profile as it ships (16-wide stems, fused kernels). Built in one process and timed in
+interleaved rounds (so drift hits all alike), at the precision ``auto`` picks here and in fp32. Prints a markdown
 table and writes it to --out.
 
     python bench/train_step.py --rounds 12 --out bench/train_step.md
@@ -17,10 +19,12 @@ from pathlib import Path
 import torch
 from diffusers.training_utils import EMAModel
 
-from soundact.benchmark.floors import cpu_model
+from soundact.benchmark.floors import cpu_label
 from soundact.benchmark.policy_bench import _autocast, _fitted_policy, precisions_to_run, random_batch
 from soundact.specs import load_spec
 from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
+
+AUDIO_AND_VISION = ("resnet18", "stft_magnitude")  # the ResNets of `ours` under the CPU profile
 
 
 def make_step(spec, precision: str, fast: bool):
@@ -54,15 +58,17 @@ def main() -> None:
     ap.add_argument("--out", default="bench/train_step.md")
     a = ap.parse_args()
     spec = load_spec("ours", "cpu")
-    lines = ["# Training step: per-tensor loops against fused/foreach kernels\n",
-             f"Written by `python bench/train_step.py --rounds {a.rounds}` on {cpu_model()} "
-             f"({torch.backends.cpu.get_cpu_capability()}), torch "
+    wide = load_spec("ours", "cpu", {"components": {n: {"backbone": {"stem_width": None}} for n in AUDIO_AND_VISION}})
+    lines = ["# Training step: the CPU profile before and after its speed changes\n",
+             f"Written by `python bench/train_step.py --rounds {a.rounds}` on {cpu_label()}, torch "
              f"{torch.__version__}, {torch.get_num_threads()} threads: `{spec.name}` at batch {spec.training.batch_size}, "
              f"medians of {a.rounds} interleaved rounds after 2 warm-up steps each.\n",
-             "| precision | per-tensor loops (s / step) | fused AdamW, foreach EMA and clip (s / step) | speed-up |",
-             "| --- | ---: | ---: | ---: |"]
+             "| precision | 64-wide stems, per-tensor loops (s / step) | 64-wide stems, fused kernels | 16-wide stems, "
+             "fused kernels (as shipped) | speed-up, fused | speed-up, both |",
+             "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for precision in precisions_to_run(spec):
-        steps = {"loops": make_step(spec, precision, False), "fused": make_step(spec, precision, True)}
+        steps = {"loops": make_step(wide, precision, False), "fused": make_step(wide, precision, True),
+                 "shipped": make_step(spec, precision, True)}
         times: dict[str, list[float]] = {k: [] for k in steps}
         for f in steps.values():
             f(), f()
@@ -71,8 +77,8 @@ def main() -> None:
                 t0 = time.perf_counter()
                 f()
                 times[k].append(time.perf_counter() - t0)
-        slow, fast = statistics.median(times["loops"]), statistics.median(times["fused"])
-        lines.append(f"| {precision} | {slow:.3f} | {fast:.3f} | {slow / fast:.2f}x |")
+        slow, fast, now = (statistics.median(times[k]) for k in ("loops", "fused", "shipped"))
+        lines.append(f"| {precision} | {slow:.3f} | {fast:.3f} | {now:.3f} | {slow / fast:.2f}x | {slow / now:.2f}x |")
         print(lines[-1], flush=True)
     Path(a.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")

@@ -110,5 +110,14 @@ def measure_floors() -> MachineFloors:
     )
 
 
+def cpu_label() -> str:
+    """The CPU model, its dispatch level and whether bf16 is native (AMX / AVX512-BF16) or emulated, for every
+    figure a benchmark writes (figures from an AMX Xeon and an AVX2 EPYC must never be confused)."""
+    from ..precision import native_bf16
+
+    native, reason = native_bf16("cpu")
+    return f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()}; bf16 {'native' if native else 'emulated'}: {reason})"
+
+
 def thread_note() -> str:
     return os.environ.get("OMP_NUM_THREADS", "unset")

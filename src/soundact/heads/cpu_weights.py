@@ -220,7 +220,7 @@ def weight_bytes(module: nn.Module, kind: PackedKind | None, exclude: str | None
         if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and m.weight.numel() >= MIN_PACKED_NUMEL
     }
     return sum(
-        p.numel() * (size if id(p) in packed and size else p.element_size())
+        p.numel() * (size if size and id(p) in packed else p.element_size())
         for name, p in module.named_parameters()
         if exclude is None or exclude not in name
     )

@@ -4,7 +4,7 @@
 # itself with an overlay of its own). CLIP ViT-B/16 at 224 px becomes a narrow ResNet-18 at 64 px; the
 # spectrogram is average-pooled 2x2 before a narrow ResNet-18. Both ResNets' 7x7 stems are as narrow as their first
 # stage (16 channels rather than timm's fixed 64): an architecture change, made because the 64-wide stem and its
-# max-pool were a quarter of the training step (bench/train_step.md); runs before 2026-12-15 had the 64-wide stem.
+# max-pool were a quarter of the training step (bench/train_step.py measures it); runs before 2026-12-15 had the 64-wide stem.
 name_suffix: "@cpu"
 width: 128
 observation: {image_size: 64}
