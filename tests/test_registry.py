@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import textwrap
 
 import pytest
@@ -131,3 +132,103 @@ def test_the_component_reference_page_is_up_to_date(capsys):
     generated = capsys.readouterr().out
     page = (ROOT / "docs" / "components.md").read_text()
     assert page == generated, "docs/components.md is stale: soundact components --builtin --markdown > docs/components.md"
+
+
+# -- params entry points: a spec is validated without importing the component (nor torch) ----------------------
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_every_built_in_declares_its_params_and_it_is_the_components_own(kind):
+    reg = registry(kind)
+    declared = {r.name: r for regs in reg._params_entry_points().values() for r in regs}
+    assert BUILT_INS[kind] <= set(declared), f"built-in {kind}s without a params entry point"
+    for name in BUILT_INS[kind]:
+        assert declared[name].origin.startswith("soundact==")
+        assert reg.params(name) is reg.get(name).Params
+
+
+def _params_plugin(fake_site, component_source: str, params_target: str = "heavy_params:HeavyParams",
+                   params_dist: str = "heavy-plug"):
+    for module in ("heavy_plug", "heavy_params"):  # each test writes its own
+        sys.modules.pop(module, None)
+    (fake_site / "heavy_params.py").write_text(textwrap.dedent("""
+        from pydantic import Field
+        from soundact.specs import ComponentParams
+        class HeavyParams(ComponentParams):
+            width: int = Field(8, ge=1)
+        NotAModel = 3
+    """))
+    (fake_site / "heavy_plug.py").write_text(textwrap.dedent(component_source))
+    eps = {"soundact.fusions": {"heavy": "heavy_plug:Heavy"}}
+    if params_dist == "heavy-plug":
+        eps["soundact.fusions.params"] = {"heavy": params_target}
+    else:
+        write_distribution(fake_site, params_dist, "9.9", {"soundact.fusions.params": {"heavy": params_target}})
+    write_distribution(fake_site, "heavy-plug", "0.1", eps)
+
+
+def test_the_declared_params_are_read_without_importing_the_component(fake_site):
+    _params_plugin(fake_site, "raise ImportError('the component needs torch and a GPU driver')\n")
+    reg = registry("fusion")
+    model = reg.params("heavy")
+    assert model.__name__ == "HeavyParams"
+    assert model.model_validate({}).width == 8
+    with pytest.raises(ComponentImportError, match="needs torch and a GPU driver"):
+        reg.get("heavy")  # building it still needs the component
+
+
+def test_a_component_whose_params_differ_from_its_declared_params_is_refused(fake_site):
+    _params_plugin(fake_site, """
+        from pydantic import Field
+        from soundact.fusion.concat import ConcatFusion
+        from soundact.specs import ComponentParams
+        class OtherParams(ComponentParams):
+            depth: int = 1
+        class Heavy(ConcatFusion):
+            Params = OtherParams
+    """)
+    with pytest.raises(ComponentImportError, match=r"heavy_params\.HeavyParams.*heavy_plug\.OtherParams.*same model"):
+        registry("fusion").get("heavy")
+
+
+def test_params_declared_by_another_distribution_are_a_conflict(fake_site):
+    _params_plugin(fake_site, """
+        from soundact.fusion.concat import ConcatFusion
+        class Heavy(ConcatFusion):
+            pass
+    """, params_dist="squatter")
+    with pytest.raises(ComponentConflictError) as err:
+        registry("fusion").params("heavy")
+    assert "heavy-plug==0.1" in str(err.value) and "squatter==9.9" in str(err.value)
+
+
+def test_a_params_entry_point_that_is_not_a_model_is_refused(fake_site):
+    _params_plugin(fake_site, "raise ImportError('not reached')\n", params_target="heavy_params:NotAModel")
+    with pytest.raises(ComponentImportError, match="does not name a pydantic model"):
+        registry("fusion").params("heavy")
+
+
+def test_without_a_params_entry_point_the_component_gives_its_params(fake_site):
+    (fake_site / "light_plug.py").write_text(textwrap.dedent("""
+        from soundact.fusion.concat import ConcatFusion
+        class Light(ConcatFusion):
+            pass
+    """))
+    write_distribution(fake_site, "light-plug", "0.1", {"soundact.fusions": {"light": "light_plug:Light"}})
+    reg = registry("fusion")
+    assert reg.params("light") is reg.get("concat").Params
+
+
+def test_an_injection_shadows_declared_params_too():
+    reg = registry("fusion")
+    declared = reg.params("concat")
+
+    class OwnParams(declared):
+        pass
+
+    class Other(reg.get("concat")):
+        Params = OwnParams
+
+    with reg.injected("concat", Other):
+        assert reg.params("concat") is OwnParams
+    assert reg.params("concat") is declared

@@ -8,6 +8,13 @@ the :meth:`Registry.injected` context manager.
 
 A component is a class with a ``Params`` attribute: a pydantic model (``extra="forbid"``) of its
 parameters. The spec layer validates a component's parameters with that model.
+
+Components import torch, so a distribution may also declare where its ``Params`` model lives, in the group of its
+kind with ``.params`` appended (``soundact.audio_encoders.params``), under the same name, pointing at a module that
+imports no torch. Reading and validating a spec then imports only those (``soundact spec validate`` runs without
+torch). The declaration is optional: without one the component itself is imported for its ``Params``. It must
+come from the component's own distribution, and once the component is imported, its ``Params`` must be that same
+model: either mismatch is an error, so one name never has two parameter models.
 """
 
 from __future__ import annotations
@@ -77,33 +84,51 @@ def _import_target(target: str) -> Any:
     return obj
 
 
+def _discover(kind: str, group: str) -> dict[str, list[Registration]]:
+    found: dict[str, list[Registration]] = {}
+    for ep in metadata.entry_points(group=group):
+        reg = Registration(kind, ep.name, ep.value, _distribution_label(ep), ep.load)
+        claims = found.setdefault(ep.name, [])
+        # the same distribution seen twice on sys.path (editable + site) is one claim
+        if not any(c.target == reg.target and c.origin == reg.origin for c in claims):
+            claims.append(reg)
+    return found
+
+
+def _is_params_model(obj: Any) -> bool:
+    return isinstance(obj, type) and issubclass(obj, BaseModel)
+
+
 class Registry:
     """The components of one kind. Lookups are lazy and cached; conflicts are errors."""
 
     def __init__(self, kind: str, group: str):
         self.kind = kind
         self.group = group
+        self.params_group = f"{group}.params"
         self._discovered: dict[str, list[Registration]] | None = None
+        self._discovered_params: dict[str, list[Registration]] | None = None
         self._injected: dict[str, Registration] = {}
         self._loaded: dict[str, type] = {}
+        self._loaded_params: dict[str, type[BaseModel]] = {}
 
     # -- discovery -------------------------------------------------------------------------------
     def _entry_points(self) -> dict[str, list[Registration]]:
         if self._discovered is None:
-            found: dict[str, list[Registration]] = {}
-            for ep in metadata.entry_points(group=self.group):
-                reg = Registration(self.kind, ep.name, ep.value, _distribution_label(ep), ep.load)
-                claims = found.setdefault(ep.name, [])
-                # the same distribution seen twice on sys.path (editable + site) is one claim
-                if not any(c.target == reg.target and c.origin == reg.origin for c in claims):
-                    claims.append(reg)
-            self._discovered = found
+            self._discovered = _discover(self.kind, self.group)
         return self._discovered
+
+    def _params_entry_points(self) -> dict[str, list[Registration]]:
+        if self._discovered_params is None:
+            self._discovered_params = _discover(self.kind, self.params_group)
+        return self._discovered_params
 
     def refresh(self) -> None:
         """Forget discovered entry points (after installing a plugin in a running process)."""
         self._discovered = None
+        self._discovered_params = None
         self._loaded.clear()
+        self._loaded_params.clear()
 
     def _claims(self, name: str) -> list[Registration]:
         if name in self._injected:  # an injection deliberately shadows installed components
@@ -123,10 +148,8 @@ class Registry:
     def __contains__(self, name: str) -> bool:
         return bool(self._claims(name))
 
-    def get(self, name: str) -> type[Any]:  # type[Any]: a component's own attributes (Params, ...) are known
-        """The component class registered as ``name``."""
-        if name in self._loaded:
-            return self._loaded[name]
+    def _claim(self, name: str) -> Registration:
+        """The one registration of ``name``; unknown names and names claimed twice are errors."""
         claims = self._claims(name)
         if not claims:
             known = self.names()
@@ -142,7 +165,13 @@ class Registry:
                 f"{self.kind} {name!r} is claimed by more than one distribution: {who}. "
                 "Uninstall one of them, or register one under another name."
             )
-        reg = claims[0]
+        return claims[0]
+
+    def get(self, name: str) -> type[Any]:  # type[Any]: a component's own attributes (Params, ...) are known
+        """The component class registered as ``name``."""
+        if name in self._loaded:
+            return self._loaded[name]
+        reg = self._claim(name)
         try:
             obj = reg.loader()
         except Exception as exc:  # a broken plugin must not take the others down
@@ -150,14 +179,64 @@ class Registry:
                 f"{self.kind} {name!r} ({reg.origin} -> {reg.target}) failed to import: "
                 f"{type(exc).__name__}: {exc}"
             ) from exc
-        params = getattr(obj, "Params", None)
-        if not (isinstance(params, type) and issubclass(params, BaseModel)):
+        params: Any = getattr(obj, "Params", None)
+        if not _is_params_model(params):
             raise ComponentImportError(
                 f"{self.kind} {name!r} ({reg.origin} -> {reg.target}) is not a soundact component: "
                 "it needs a `Params` attribute that is a pydantic model of its parameters."
             )
+        declared = self._declared_params(name, reg)
+        if declared is not None and declared is not params:
+            raise ComponentImportError(
+                f"{self.kind} {name!r} ({reg.origin}): its entry point in {self.params_group!r} names "
+                f"{declared.__module__}.{declared.__qualname__}, but the component's Params is "
+                f"{params.__module__}.{params.__qualname__}; they must be the same model."
+            )
         self._loaded[name] = obj
         return obj
+
+    def params(self, name: str) -> type[BaseModel]:
+        """The ``Params`` model of ``name``: from the distribution's params entry point where it declares one (no
+        component code, hence no torch, is imported), else from the component itself."""
+        if name in self._loaded:
+            return self.get(name).Params
+        reg = self._claim(name)
+        declared = self._declared_params(name, reg)
+        return declared if declared is not None else self.get(name).Params
+
+    def _declared_params(self, name: str, reg: Registration) -> type[BaseModel] | None:
+        """The model the params entry point of ``name`` names, loaded; ``None`` if there is none (or ``name`` is
+        injected, whose object is at hand)."""
+        if name in self._injected:
+            return None
+        if name in self._loaded_params:
+            return self._loaded_params[name]
+        declared = self._params_entry_points().get(name, [])
+        if not declared:
+            return None
+        foreign = [d for d in declared if d.origin != reg.origin]
+        if foreign or len(declared) > 1:
+            who = "; ".join(f"{d.origin} -> {d.target}" for d in declared)
+            raise ComponentConflictError(
+                f"{self.kind} {name!r} is registered by {reg.origin}, but params for it are declared in "
+                f"{self.params_group!r} by: {who}. A component's params entry point must come from its own "
+                "distribution, once."
+            )
+        params_reg = declared[0]
+        try:
+            model = params_reg.loader()
+        except Exception as exc:
+            raise ComponentImportError(
+                f"{self.kind} {name!r}: its params ({params_reg.origin} -> {params_reg.target}) failed to import: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        if not _is_params_model(model):
+            raise ComponentImportError(
+                f"{self.kind} {name!r}: its params entry point ({params_reg.origin} -> {params_reg.target}) does "
+                "not name a pydantic model."
+            )
+        self._loaded_params[name] = model
+        return model
 
     def try_load_all(self) -> dict[str, type | Exception]:
         """Load every component; failures are returned (and warned about), never raised."""
@@ -205,3 +284,8 @@ def registry(kind: str) -> Registry:
 
 def get_component(kind: str, name: str) -> type[Any]:
     return registry(kind).get(name)
+
+
+def get_params_model(kind: str, name: str) -> type[BaseModel]:
+    """The parameter model of a component, imported without the component where its distribution declares it."""
+    return registry(kind).params(name)

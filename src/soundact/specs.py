@@ -21,7 +21,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import SoundactError
-from .registry import RegistryError, get_component
+from .registry import RegistryError, get_params_model
 
 
 class StrictModel(BaseModel):
@@ -252,17 +252,17 @@ def validate_params(kind: str, cs: ComponentSpec, path: str) -> tuple[BaseModel 
     the plugin's class, so one broken plugin cannot stop a batch of specs.
     """
     try:
-        cls = get_component(kind, cs.name)
+        model = get_params_model(kind, cs.name)  # without importing the component where its distribution allows
     except RegistryError as exc:
         return None, [(f"{path}.name", str(exc))]
     try:
-        params = cls.Params.model_validate(cs.params)
+        params = model.model_validate(cs.params)
         params.model_dump(mode="json")  # what resolve_spec writes back: a field that cannot be written is a problem now
         return params, []
     except ValidationError as exc:
-        return None, [explain_error(e, cls.Params, f"{path}.params") for e in exc.errors()]
+        return None, [explain_error(e, model, f"{path}.params") for e in exc.errors()]
     except Exception as exc:  # noqa: BLE001 - a component's own bug, reported against its slot
-        return None, [(f"{path}.params", component_failure(kind, cs.name, cls, "validating its params", exc))]
+        return None, [(f"{path}.params", component_failure(kind, cs.name, model, "validating its params", exc))]
 
 
 def check_structure(data: Any, source: str) -> None:

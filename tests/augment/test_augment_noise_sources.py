@@ -21,12 +21,12 @@ from soundact.augment.noise_sources import (
     FolderNoise,
     NoiseFolderNotFoundError,
     NoiseSourceError,
-    NoiseSourceParams,
     SynthNoise,
     WavFormatError,
     crop_or_loop,
     read_wav,
 )
+from soundact.augment.params import NoiseSourceParams
 
 
 def gen(seed: int) -> torch.Generator:

@@ -21,7 +21,7 @@ ERRORS = {"TypeError": TypeError, "RuntimeError": RuntimeError, "KeyError": KeyE
 def _plugin(where: str, error: type[Exception]) -> type:
     """An audio encoder whose params validator (field or model) or constructor raises ``error``."""
 
-    class Params(StftMagnitudeParams):
+    class BuggyParams(StftMagnitudeParams):
         level: int = Field(1, description="a field with a buggy validator")
 
         @field_validator("level")
@@ -43,7 +43,7 @@ def _plugin(where: str, error: type[Exception]) -> type:
                 raise error("the plugin's constructor broke")
             super().__init__(params, **context)
 
-    BuggyEncoder.Params = Params
+    BuggyEncoder.Params = BuggyParams
     return BuggyEncoder
 
 
@@ -77,8 +77,10 @@ def test_a_buggy_plugin_breaks_only_its_own_file(tmp_path, capsys, where, error)
     assert code_b == 1 and f"ok  {good}" in out_b and f"ok  {bad}" not in out_b, err_b
     report = err if where != "constructor" else err_b
     assert "Traceback" not in err + err_b
-    # the component's slot, the plugin's class and origin, the exception's type and message
-    assert f"{bad}" in report and "audio_encoder" in report and "BuggyEncoder" in report and "buggy==0.1" in report
+    # the component's slot, the plugin's class that raised (its params model, or the component) and origin, the
+    # exception's type and message
+    culprit = "BuggyEncoder" if where == "constructor" else "BuggyParams"
+    assert f"{bad}" in report and "audio_encoder" in report and culprit in report and "buggy==0.1" in report
     assert f"raised {error}" in report and "broke" in report
     assert err_b.rstrip().endswith("1 of 2 spec file(s) invalid")
 

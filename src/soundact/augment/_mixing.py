@@ -24,71 +24,16 @@ Level, per picked sample, drawn uniformly from ``level_range`` in the level's ow
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any, Literal
 
 import torch
-from pydantic import Field, model_validator
 
-from ..specs import ComponentParams
 from .base import Augmentation
-from .noise_sources import NoiseSource, NoiseSourceParams, _check_generator
-
-Level = Literal["gain", "gain_db", "snr_db"]
-
-#: the range each level kind gets when a spec gives none
-DEFAULT_LEVEL_RANGE: dict[str, tuple[float, float]] = {
-    "gain": (0.25, 1.0),
-    "gain_db": (-12.0, 0.0),
-    "snr_db": (-5.0, 15.0),
-}
+from .noise_sources import NoiseSource, _check_generator
+from .params import NoiseMixParams
 
 #: a noise clip quieter than this mean power (-100 dB) is treated as silence
 SILENT_POWER = 1e-10
-
-
-class NoiseMixParams(ComponentParams):
-    """Parameters every noise augmentation has."""
-
-    p: float = Field(0.5, ge=0.0, le=1.0, description="probability that a sample gets a noise clip (the paper: 0.5)")
-    level: Level = Field(
-        "snr_db",
-        description="how loud the clip is: 'snr_db' relative to the clean window (SNR = 10 log10 of the window's "
-        "mean power per channel over the clip's mean power), 'gain' a linear factor, 'gain_db' a factor in dB",
-    )
-    level_range: tuple[float, float] = Field(
-        DEFAULT_LEVEL_RANGE["snr_db"],
-        description="[low, high], drawn uniformly per sample in the level's unit; default per level: "
-        "snr_db [-5, 15], gain [0.25, 1], gain_db [-12, 0]. The paper's form is level gain, range [1, 1]",
-    )
-    snr_floor_db: float = Field(
-        -50.0,
-        le=0.0,
-        description="with level snr_db, the clean window's power is floored at this (dB re. 1), so a silent "
-        "window gets noise at snr_floor_db - snr instead of an infinite gain",
-    )
-    noise: NoiseSourceParams = Field(default_factory=NoiseSourceParams, description="where the noise clips come from")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _range_follows_level(cls, data: Any) -> Any:
-        # each level has its own unit, so a spec that only changes `level` gets that level's default
-        # range, written into the resolved spec
-        if isinstance(data, dict) and "level_range" not in data and data.get("level") in DEFAULT_LEVEL_RANGE:
-            data = {**data, "level_range": DEFAULT_LEVEL_RANGE[data["level"]]}
-        return data
-
-    @model_validator(mode="after")
-    def _range_is_valid(self) -> NoiseMixParams:
-        lo, hi = self.level_range
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"level_range must be finite, got [{lo}, {hi}]")
-        if lo > hi:
-            raise ValueError(f"level_range must be [low, high] with low <= high, got [{lo}, {hi}]")
-        if self.level == "gain" and lo < 0:
-            raise ValueError(f"a linear gain range cannot be negative, got [{lo}, {hi}] (use level gain_db for dB)")
-        return self
 
 
 @dataclass

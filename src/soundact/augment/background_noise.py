@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import torch
 
-from ._mixing import MixDetails, NoiseMixAugmentation, NoiseMixParams, mix
+from ._mixing import MixDetails, NoiseMixAugmentation, mix
+from .params import BackgroundNoiseParams
 
 __all__ = ["BackgroundNoise", "BackgroundNoiseParams", "MixDetails", "mix"]
-
-
-class BackgroundNoiseParams(NoiseMixParams):
-    pass
 
 
 class BackgroundNoise(NoiseMixAugmentation):

@@ -16,19 +16,11 @@ of UMI / ManiWAV (0.3, 0.4, 0.5, 0.08). The identity in eval mode. Pure torch (n
 from __future__ import annotations
 
 import torch
-from pydantic import Field
 
-from ..specs import ComponentParams
 from .base import Augmentation
+from .params import ColorJitterParams
 
 _LUMA = (0.299, 0.587, 0.114)  # ITU-R 601 luma (torchvision rounds the red weight to 0.2989)
-
-
-class ColorJitterParams(ComponentParams):
-    brightness: float = Field(0.3, ge=0.0, description="brightness factor drawn from [max(0, 1-b), 1+b]")
-    contrast: float = Field(0.4, ge=0.0, description="contrast factor drawn from [max(0, 1-c), 1+c]")
-    saturation: float = Field(0.5, ge=0.0, description="saturation factor drawn from [max(0, 1-s), 1+s]")
-    hue: float = Field(0.08, ge=0.0, le=0.5, description="hue shift drawn from [-h, h], in turns of the colour wheel")
 
 
 def gray(x: torch.Tensor) -> torch.Tensor:

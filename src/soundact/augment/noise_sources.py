@@ -24,20 +24,16 @@ import weakref
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal, get_args
+from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import Field, model_validator
 
 from ..audio import library
 from ..audio.aug_synths import KINDS as SYNTH_KINDS
 from ..audio.aug_synths import TARGET_RMS, _randint
 from ..audio.io import AudioCache, AudioFileError, audio_info, read_audio
 from ..errors import SoundactError
-from ..specs import StrictModel
-
-SynthKind = Literal["tone", "beep", "babble", "clicks", "chords"]
 
 
 class NoiseSourceError(SoundactError, ValueError):
@@ -277,55 +273,3 @@ class SynthNoise(NoiseSource):
         return f"SynthNoise(sample_rate={self.sample_rate}, kinds={self.kinds}, bank={self.bank})"
 
 
-# -- params ----------------------------------------------------------------------------------------
-class NoiseSourceParams(StrictModel):
-    """Which noise clips an audio augmentation mixes in."""
-
-    kind: Literal["synth", "folder"] = Field(
-        "synth", description="'synth': clips synthesised locally (no download); 'folder': WAV files from `folder`"
-    )
-    folder: str | None = Field(
-        None,
-        description="folder of .wav files: ESC-50's layout (audio/*.wav + meta/esc50.csv) or any folder, searched "
-        "recursively; required when kind is 'folder'. Checked when the augmentation is built",
-    )
-    categories: list[str] | None = Field(
-        None, description="ESC-50 categories to draw from (needs meta/esc50.csv); every clip when unset"
-    )
-    synth_kinds: list[SynthKind] = Field(
-        default_factory=lambda: list(get_args(SynthKind)),
-        min_length=1,
-        description="kinds of synthesised clip, drawn uniformly (repeat one to weight it): "
-        "tone, beep, babble (speech-like), clicks (keyboard typing), chords (music-like)",
-    )
-    synth_bank: int = Field(
-        256,
-        ge=0,
-        description="synthesised clips kept and reused (clip i always the same, made on first use), cropped at "
-        "random like recordings; 0 synthesises every clip afresh (slower: a few ms each)",
-    )
-    synth_bank_seconds: float = Field(4.0, gt=0, description="length of each bank clip, seconds")
-    normalize: Literal["rms", "peak", "none"] = Field(
-        "rms",
-        description="level of each folder clip before the gain/SNR: 'rms' scales it to RMS 0.1 (-20 dBFS), 'peak' "
-        "to a peak of 1, 'none' keeps the file's own level. Synthesised clips are always RMS 0.1",
-    )
-    cache_mb: float = Field(256.0, ge=0, description="memory for decoded, resampled folder clips, MiB")
-
-    @model_validator(mode="after")
-    def _kind_matches_fields(self) -> NoiseSourceParams:
-        if self.kind == "folder" and not self.folder:
-            raise ValueError("folder is required when kind is 'folder' (a folder of .wav files, e.g. ESC-50)")
-        if self.kind == "synth" and self.folder is not None:
-            raise ValueError(f"folder is set ({self.folder!r}) but kind is 'synth'; set kind: folder to use it")
-        if self.kind == "synth" and self.categories is not None:
-            raise ValueError("categories select ESC-50 clips and need kind: folder")
-        return self
-
-    def build(self, sample_rate: int) -> NoiseSource:
-        if self.kind == "folder":
-            assert self.folder is not None
-            return FolderNoise(
-                self.folder, sample_rate, categories=self.categories, normalize=self.normalize, cache_mb=self.cache_mb
-            )
-        return SynthNoise(sample_rate, self.synth_kinds, bank=self.synth_bank, bank_seconds=self.synth_bank_seconds)

@@ -12,17 +12,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from pydantic import Field
 
-from ..specs import ComponentParams
 from .base import Augmentation
-
-
-class RandomCropParams(ComponentParams):
-    scale: float = Field(0.95, gt=0.0, le=1.0, description="crop side as a fraction of the image side (the paper: 0.95)")
-    same_for_frames: bool = Field(
-        True, description="one crop for all the observation steps of a sample (false: each frame its own)"
-    )
+from .params import RandomCropParams
 
 
 def crop_and_resize(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, ch: int, cw: int) -> torch.Tensor:

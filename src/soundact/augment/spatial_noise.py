@@ -18,24 +18,12 @@ Modes, and the property each one has (``n`` is the clip after its level):
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
-from pydantic import Field
 
-from ._mixing import MixDetails, NoiseMixAugmentation, NoiseMixParams, mix
-
-SpatialMode = Literal["complementary", "independent", "equal_power"]
+from ._mixing import MixDetails, NoiseMixAugmentation, mix
+from .params import SpatialNoiseParams
 
 __all__ = ["SpatialNoise", "SpatialNoiseParams", "MixDetails", "mix", "spatial_scales"]
-
-
-class SpatialNoiseParams(NoiseMixParams):
-    mode: SpatialMode = Field(
-        "complementary",
-        description="how the clip is split between left and right: 'complementary' (s, 1-s), the paper's, keeps "
-        "L+R; 'independent' (s_L, s_R), the workshop version; 'equal_power' (sqrt(s), sqrt(1-s)) keeps the energy",
-    )
 
 
 def spatial_scales(mode: str, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -7,22 +7,11 @@ the policy weigh audio when the target is out of view and vision once it is in v
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
-from pydantic import Field
 from torch import nn
 
-from ..specs import ComponentParams
 from .base import Fusion
-
-
-class AttentionParams(ComponentParams):
-    depth: int = Field(2, ge=1, le=64, description="Transformer encoder layers")
-    heads: int = Field(8, ge=1, le=256, description="attention heads (must divide the policy width)")
-    ff_mult: int = Field(4, ge=1, le=64, description="feed-forward width as a multiple of the policy width")
-    dropout: float = Field(0.0, ge=0, lt=1)
-    pool: Literal["token", "mean"] = Field("token", description="summary token, or the mean of the outputs")
+from .params import AttentionParams
 
 
 class AttentionFusion(Fusion):

@@ -2,16 +2,10 @@
 
 from __future__ import annotations
 
-from pydantic import Field
 from torch import nn
 
-from ..specs import MAX_WIDTH, ComponentParams
 from .base import Fusion
-
-
-class ConcatParams(ComponentParams):
-    hidden: int = Field(1024, ge=1, le=MAX_WIDTH, description="hidden width of the MLP")
-    dropout: float = Field(0.0, ge=0, lt=1)
+from .params import ConcatParams
 
 
 class ConcatFusion(Fusion):

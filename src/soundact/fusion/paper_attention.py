@@ -17,22 +17,12 @@ input width depends on it), so it sets ``wants_modality_ids`` and the policy bui
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
 
 import torch
-from pydantic import Field
 from torch import nn
 
-from ..specs import ComponentParams
 from .base import Fusion
-
-
-class PaperAttentionParams(ComponentParams):
-    depth: int = Field(1, ge=1, le=64, description="post-norm Transformer encoder layers (the paper: 1)")
-    heads: int = Field(8, ge=1, le=256, description="attention heads (must divide 2 x the policy width)")
-    ff_mult: int = Field(4, ge=1, le=64, description="feed-forward width as a multiple of the token width (2 x width)")
-    dropout: float = Field(0.0, ge=0, lt=1)
-    activation: Literal["relu", "gelu"] = Field("relu", description="feed-forward activation (PyTorch's default: relu)")
+from .params import PaperAttentionParams
 
 
 class PaperAttentionFusion(Fusion):

@@ -25,12 +25,11 @@ from typing import Any, Literal
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
-from pydantic import Field, PositiveInt, field_validator, model_validator
 
 from ..precision import native_bf16
-from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
 from .cpu_weights import PackedKind, packed_weights
+from .params import DiffusionUnetParams
 from .unet1d import ConditionalUnet1D
 
 log = logging.getLogger(__name__)
@@ -40,71 +39,6 @@ _SAMPLERS: dict[str, type] = {
     "ddpm": DDPMScheduler,
     "dpm_solver": DPMSolverMultistepScheduler,
 }
-
-
-class DiffusionUnetParams(ComponentParams):
-    down_dims: list[int] = Field(
-        default_factory=lambda: [256, 512, 1024],
-        min_length=1,
-        max_length=8,  # the time axis halves between levels: 8 levels already need a horizon of 128
-        description="UNet channel widths per level, input side first; the time axis halves between levels",
-    )
-    kernel_size: PositiveInt = Field(5, le=255, description="temporal kernel of every conv block (odd)")
-    n_groups: PositiveInt = Field(8, description="GroupNorm groups; must divide every entry of down_dims")
-    step_embed_dim: PositiveInt = Field(128, le=MAX_WIDTH,
-                                        description="width of the sinusoidal diffusion-step embedding (even)")
-    scheduler: Literal["ddim", "ddpm", "dpm_solver"] = Field(
-        "ddim", description="diffusers sampler used at inference: DDIM, DDPM (ancestral) or DPM-Solver++ (multistep)"
-    )
-    num_train_timesteps: PositiveInt = Field(50, le=10000, description="diffusion steps of the training noise schedule")
-    num_inference_steps: PositiveInt = Field(16, description="denoising steps when sampling (<= num_train_timesteps)")
-    beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear"] = Field(
-        "squaredcos_cap_v2", description="noise schedule; squaredcos_cap_v2 is the cosine schedule of Diffusion Policy"
-    )
-    beta_start: float = Field(1e-4, gt=0, lt=1, description="first beta (linear schedules only)")
-    beta_end: float = Field(0.02, gt=0, lt=1, description="last beta (linear schedules only)")
-    clip_sample: bool = Field(True, description="clip each step's predicted clean trajectory to [-1, 1]")
-    prediction_type: Literal["epsilon", "sample"] = Field(
-        "epsilon", description="what the UNet predicts: the added noise or the clean trajectory"
-    )
-
-    @field_validator("down_dims")
-    @classmethod
-    def _positive_dims(cls, v: list[int]) -> list[int]:
-        if any(not 1 <= d <= MAX_WIDTH for d in v):
-            raise ValueError(f"down_dims entries must be positive channel counts, at most {MAX_WIDTH}, got {v}")
-        return v
-
-    @field_validator("kernel_size")
-    @classmethod
-    def _odd_kernel(cls, v: int) -> int:
-        if v % 2 == 0:
-            raise ValueError("kernel_size must be odd so convolutions keep the trajectory length")
-        return v
-
-    @field_validator("step_embed_dim")
-    @classmethod
-    def _even_embed(cls, v: int) -> int:
-        if v % 2:
-            raise ValueError("step_embed_dim must be even (half sine, half cosine)")
-        return v
-
-    @model_validator(mode="after")
-    def _consistent(self) -> DiffusionUnetParams:
-        bad = [d for d in self.down_dims if d % self.n_groups]
-        if bad:
-            raise ValueError(
-                f"n_groups ({self.n_groups}) must divide every entry of down_dims {self.down_dims}; "
-                f"it does not divide {bad}"
-            )
-        if self.num_inference_steps > self.num_train_timesteps:
-            raise ValueError(
-                f"num_inference_steps ({self.num_inference_steps}) cannot exceed "
-                f"num_train_timesteps ({self.num_train_timesteps})"
-            )
-        if self.beta_schedule != "squaredcos_cap_v2" and self.beta_end <= self.beta_start:
-            raise ValueError(f"beta_end ({self.beta_end}) must be greater than beta_start ({self.beta_start})")
-        return self
 
 
 @functools.lru_cache(maxsize=1)

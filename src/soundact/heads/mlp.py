@@ -6,15 +6,12 @@ The baseline against the diffusion head: one forward pass, no sampling noise, bu
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 import torch.nn.functional as F
-from pydantic import Field, field_validator
 from torch import nn
 
-from ..specs import MAX_WIDTH, ComponentParams
 from .base import ActionHead
+from .params import MlpParams
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -23,25 +20,6 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,
     "tanh": nn.Tanh,
 }
-
-
-class MlpParams(ComponentParams):
-    hidden_dims: list[int] = Field(
-        default_factory=lambda: [512, 512],
-        description="widths of the hidden layers; an empty list is a single linear map",
-    )
-    activation: Literal["relu", "gelu", "mish", "silu", "tanh"] = Field("mish", description="hidden-layer activation")
-    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="dropout after every hidden activation (training only)")
-    layer_norm: bool = Field(False, description="LayerNorm after every hidden linear layer")
-
-    @field_validator("hidden_dims")
-    @classmethod
-    def _positive_dims(cls, v: list[int]) -> list[int]:
-        if len(v) > 64 or any(not 1 <= d <= MAX_WIDTH for d in v):
-            raise ValueError(
-                f"hidden_dims entries must be positive widths, at most {MAX_WIDTH}, and at most 64 layers"
-            )
-        return v
 
 
 class MlpHead(ActionHead):

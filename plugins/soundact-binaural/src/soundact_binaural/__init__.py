@@ -6,17 +6,28 @@
   lags, as a 1-channel [frames, lags] image -> ResNet-18 -> MLP. :func:`gcc_phat` is usable on its own.
 """
 
-from .cues import BinauralCues, BinauralCuesEncoder, BinauralCuesParams
-from .gcc import GccPhat, GccPhatEncoder, GccPhatParams, default_max_lag, gcc_lags, gcc_phat
+from __future__ import annotations
 
-__all__ = [
-    "BinauralCues",
-    "BinauralCuesEncoder",
-    "BinauralCuesParams",
-    "GccPhat",
-    "GccPhatEncoder",
-    "GccPhatParams",
-    "default_max_lag",
-    "gcc_lags",
-    "gcc_phat",
-]
+import importlib
+from typing import Any
+
+# The encoders import torch; the names below load their module on first use (PEP 562), so importing
+# soundact_binaural.params (what spec validation reads) does not import torch through this package.
+_WHERE = {
+    "BinauralCues": "cues",
+    "BinauralCuesEncoder": "cues",
+    "GccPhat": "gcc",
+    "GccPhatEncoder": "gcc",
+    "default_max_lag": "gcc",
+    "gcc_lags": "gcc",
+    "gcc_phat": "gcc",
+    "BinauralCuesParams": "params",
+    "GccPhatParams": "params",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)

@@ -16,25 +16,15 @@ projection (via :class:`SpectrogramEncoder`), so the CPU profile's ``backbone``/
 from __future__ import annotations
 
 import torch
-from pydantic import Field
 from torch import nn
 
-from soundact.encoders.audio.spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
-from soundact.encoders.audio.stft import ComplexStft, StftParams, compress
+from soundact.encoders.audio.spectrogram_encoder import SpectrogramEncoder
+from soundact.encoders.audio.stft import ComplexStft, compress
 
 from ._checks import check_batch, require_samples, require_stereo
+from .params import BinauralCuesParams
 
 NAME = "binaural_cues"
-
-
-class BinauralCuesParams(SpectrogramParams):
-    stft: StftParams = Field(default_factory=StftParams, description="the STFT both channels go through")
-    ild_clip_db: float = Field(
-        20.0, gt=0, description="ILD is clipped to +-this many dB, then scaled to [-1, 1]"
-    )
-    magnitude_floor: float = Field(
-        1e-3, gt=0, description="added to |L| and |R| before their ratio, so near-silent bins give an ILD near 0"
-    )
 
 
 class BinauralCues(nn.Module):

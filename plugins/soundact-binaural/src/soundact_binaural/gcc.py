@@ -15,12 +15,12 @@ from __future__ import annotations
 import math
 
 import torch
-from pydantic import Field, model_validator
 from torch import nn
 
-from soundact.encoders.audio.spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
+from soundact.encoders.audio.spectrogram_encoder import SpectrogramEncoder
 
 from ._checks import check_batch, require_samples, require_stereo
+from .params import GccPhatParams
 
 NAME = "gcc_phat"
 
@@ -64,24 +64,6 @@ def gcc_phat(left: torch.Tensor, right: torch.Tensor, *, max_lag: int, frame_len
     cc = torch.fft.irfft(cross / (cross.abs() + eps), n=n)  # cc[..., k] = sum_t l(t) r(t + k), whitened
     # negative lags sit at the end of the circular correlation (an empty slice when max_lag is 0)
     return torch.cat([cc[..., n - max_lag:], cc[..., : max_lag + 1]], dim=-1)
-
-
-class GccPhatParams(SpectrogramParams):
-    frame_length: int = Field(512, ge=16, description="samples per GCC frame (512 = 32 ms at 16 kHz)")
-    hop_length: int = Field(160, ge=1, description="samples between frames (160 = 10 ms at 16 kHz)")
-    mic_spacing_m: float = Field(0.15, gt=0, description="distance between the microphones, metres")
-    speed_of_sound: float = Field(343.0, gt=0, description="m/s")
-    lag_margin: int = Field(2, ge=0, description="lags kept beyond the spacing's travel time, samples")
-    max_lag: int | None = Field(
-        None, ge=0, description="lags kept either side of 0; None derives it from mic_spacing_m and the sample rate"
-    )
-    window: bool = Field(True, description="Hann-taper each frame before the FFT")
-
-    @model_validator(mode="after")
-    def _lag_fits(self) -> GccPhatParams:
-        if self.max_lag is not None and self.max_lag >= self.frame_length:
-            raise ValueError(f"max_lag ({self.max_lag}) must be smaller than frame_length ({self.frame_length})")
-        return self
 
 
 class GccPhat(nn.Module):

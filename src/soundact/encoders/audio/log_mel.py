@@ -9,31 +9,10 @@ from __future__ import annotations
 
 import torch
 import torchaudio
-from pydantic import Field, model_validator
 from torch import nn
 
-from ...specs import StrictModel
-from .spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
-
-
-class MelParams(StrictModel):
-    n_fft: int = Field(400, ge=8)
-    win_length: int | None = Field(None, description="window length; None means n_fft")
-    hop_length: int = Field(160, ge=1)
-    n_mels: int = Field(64, ge=1)
-    f_min: float = Field(0.0, ge=0)
-    f_max: float | None = Field(None, description="upper band edge in Hz; None means Nyquist")
-    log_floor: float = Field(1e-6, gt=0, description="added before the log so silence stays finite")
-
-    @model_validator(mode="after")
-    def _check(self) -> MelParams:
-        if self.win_length is not None and self.win_length > self.n_fft:
-            raise ValueError(f"win_length ({self.win_length}) cannot exceed n_fft ({self.n_fft})")
-        return self
-
-
-class LogMelParams(SpectrogramParams):
-    mel: MelParams = Field(default_factory=MelParams)
+from .params import LogMelParams, MelParams
+from .spectrogram_encoder import SpectrogramEncoder
 
 
 class _LogMel(nn.Module):

@@ -6,18 +6,11 @@ as the arm moves.
 
 from __future__ import annotations
 
-from typing import Literal
-
-from pydantic import Field
 from torch import nn
 
-from .spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
+from .params import MonoParams
+from .spectrogram_encoder import SpectrogramEncoder
 from .stft import ComplexStft, StftParams, compress
-
-
-class MonoParams(SpectrogramParams):
-    source: Literal["downmix", "left", "right"] = Field("downmix", description="which single channel to hear")
-    stft: StftParams = Field(default_factory=StftParams)
 
 
 class _MonoMagnitude(nn.Module):

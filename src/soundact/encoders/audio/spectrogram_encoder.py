@@ -8,30 +8,12 @@ The front-end is an ``nn.Module`` so it runs on the model's device, batched.
 from __future__ import annotations
 
 import torch
-from pydantic import Field, field_validator
 from torch import nn
 
-from ...specs import MAX_WIDTH, ComponentParams
 from ..mlp import projection_mlp
-from ..resnet_backbone import ResNetParams, build_resnet18
+from ..resnet_backbone import build_resnet18
 from .base import AudioEncoder
-
-
-class SpectrogramParams(ComponentParams):
-    backbone: ResNetParams = Field(default_factory=ResNetParams, description="the ResNet-18 over the spectrogram")
-    mlp_hidden: int = Field(
-        512, ge=0, le=MAX_WIDTH, description="hidden width of the projection MLP (0: one linear layer)"
-    )
-    input_pool: tuple[int, int] = Field(
-        (1, 1), description="average-pool the spectrogram by (freq, time) before the backbone: a cheaper, coarser input"
-    )
-
-    @field_validator("input_pool")
-    @classmethod
-    def _positive(cls, v: tuple[int, int]) -> tuple[int, int]:
-        if min(v) < 1 or max(v) > 1024:
-            raise ValueError(f"input_pool factors must be in [1, 1024], got {list(v)}")
-        return v
+from .params import SpectrogramParams
 
 
 class SpectrogramEncoder(AudioEncoder):

@@ -2,29 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 import torchaudio
-from pydantic import Field, model_validator
 from torch import nn
 
-from ...specs import StrictModel
-
-
-class StftParams(StrictModel):
-    n_fft: int = Field(512, ge=8, le=65536, description="FFT size (the paper: 512 at 16 kHz)")
-    win_length: int = Field(400, ge=2, le=65536, description="window length in samples (the paper: 400 = 25 ms)")
-    hop_length: int = Field(160, ge=1, le=65536, description="hop in samples (the paper: 160 = 10 ms)")
-    compression: Literal["none", "log1p"] = Field(
-        "log1p", description="magnitude compression; log1p keeps level ratios as differences, bounded at silence"
-    )
-
-    @model_validator(mode="after")
-    def _window_fits(self) -> StftParams:
-        if self.win_length > self.n_fft:
-            raise ValueError(f"win_length ({self.win_length}) cannot exceed n_fft ({self.n_fft})")
-        return self
+from .params import StftParams
 
 
 def stft_shape(num_samples: int, p: StftParams) -> tuple[int, int]:

@@ -9,15 +9,11 @@ from __future__ import annotations
 import math
 
 import torch
-from pydantic import Field
 from torch import nn
 
-from .spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
+from .params import StftMagPhaseParams
+from .spectrogram_encoder import SpectrogramEncoder
 from .stft import ComplexStft, StftParams, compress
-
-
-class StftMagPhaseParams(SpectrogramParams):
-    stft: StftParams = Field(default_factory=StftParams)
 
 
 class _MagPhase(nn.Module):

@@ -6,15 +6,11 @@ dropping the phase avoids what reflections and arm motion do to it.
 
 from __future__ import annotations
 
-from pydantic import Field
 from torch import nn
 
-from .spectrogram_encoder import SpectrogramEncoder, SpectrogramParams
+from .params import StftMagnitudeParams
+from .spectrogram_encoder import SpectrogramEncoder
 from .stft import ComplexStft, StftParams, compress
-
-
-class StftMagnitudeParams(SpectrogramParams):
-    stft: StftParams = Field(default_factory=StftParams)
 
 
 class _Magnitude(nn.Module):

@@ -24,16 +24,14 @@ import contextlib
 import logging
 import re
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any, cast
 
 import timm
 import torch
-from pydantic import Field
 from timm.layers import resample_abs_pos_embed
 from timm.models.vision_transformer import VisionTransformer, checkpoint_filter_fn
 from torch import nn
 
-from ...specs import ComponentParams
 from ..weights import (
     WeightsError,
     keys_shown,
@@ -45,27 +43,12 @@ from ..weights import (
 )
 from .base import VisionEncoder
 from .frames import CLIP_MEAN, CLIP_STD, normalise, per_frame
+from .params import ClipViTParams
 
 log = logging.getLogger(__name__)
 DEFAULT_ARCHITECTURE = {"timm": "vit_base_patch16_clip_224", "open_clip": "ViT-B-16"}
 OPENAI_MARKERS = ("input_resolution", "context_length", "vocab_size")  # only in OpenAI's own checkpoints
 WHAT = "clip_vit"
-
-
-class ClipViTParams(ComponentParams):
-    backend: Literal["timm", "open_clip"] = Field("timm", description="library that builds the ViT")
-    architecture: str | None = Field(None, description="model name in the backend; None: its ViT-B/16 CLIP")
-    weights: str | None = Field(
-        None,
-        description="local CLIP weights in OpenAI, open_clip or timm layout: a .safetensors/.pt/.bin file or a "
-        "folder holding one; the projection is dropped ([CLS] is used); None = random",
-    )
-    quick_gelu: bool = Field(
-        False,
-        description="QuickGELU activations, as OpenAI trained CLIP: OpenAI's files are refused without it; "
-        "set it too for OpenAI weights re-saved by open_clip/timm (a quickgelu architecture has it)",
-    )
-    freeze: bool = Field(False, description="keep the backbone fixed (only the projection trains)")
 
 
 # --- reading a checkpoint into one of two namings: open_clip's visual tower ("clip") or timm's ViT ("timm") ---

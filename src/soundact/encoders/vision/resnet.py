@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-from pydantic import Field
-
-from ...specs import MAX_WIDTH, ComponentParams
 from ..mlp import projection_mlp
-from ..resnet_backbone import ResNetParams, build_resnet18
+from ..resnet_backbone import build_resnet18
 from ..weights import load_weights
 from .base import VisionEncoder
 from .frames import IMAGENET_MEAN, IMAGENET_STD, normalise, per_frame
-
-
-class ResNetEncoderParams(ComponentParams):
-    backbone: ResNetParams = Field(default_factory=ResNetParams)
-    weights: str | None = Field(None, description="local weights file for the backbone; None = random")
-    mlp_hidden: int = Field(0, ge=0, le=MAX_WIDTH, description="hidden width of the projection (0: one linear layer)")
+from .params import ResNetEncoderParams
 
 
 class ResNetEncoder(VisionEncoder):
