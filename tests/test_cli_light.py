@@ -74,3 +74,10 @@ def test_spec_validate_reports_a_bad_params_field_without_heavy_modules(tmp_path
     assert rc == 1
     assert "down_dimz" in stderr and "down_dims" in stderr  # the unknown field and the closest known one
     assert loaded == ""
+
+
+def test_spec_show_with_the_cpu_profile_imports_no_heavy_module():
+    rc, stdout, stderr, loaded = _run_light(["spec", "show", "ours", "--profile", "cpu"])
+    assert rc == 0, stderr
+    assert "stem_width: 16" in stdout  # the profile's values, resolved
+    assert loaded == "", f"spec show imported {loaded}"
