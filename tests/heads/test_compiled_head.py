@@ -122,3 +122,68 @@ def test_a_head_without_a_compiled_path_is_left_alone(caplog):
     with caplog.at_level(logging.INFO, logger="soundact.policy"):
         assert policy.compile_for_inference("cpu") == 0.0
     assert any("no compiled path" in r.getMessage() for r in caplog.records)
+
+
+# -- the compiled step on bf16 weight copies (a native-bf16 CPU under bf16 autocast) ------------------------------
+
+
+def _packable_layers(head: DiffusionUnetHead) -> list:
+    from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d
+
+    return [m for m in head.unet.modules() if isinstance(m, (PackableConv1d, PackableConvTranspose1d))]
+
+
+def _bf16_sample(head: DiffusionUnetHead, cond: torch.Tensor) -> torch.Tensor:
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        return head.sample(cond, _gen(0))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler (the fallback is tested above)")
+def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monkeypatch):
+    """Stated tolerances: compiled against eager on the same bf16 copies 2e-2, against fp32 0.05 (actions in [-1, 1])."""
+    from soundact.heads import cpu_weights, diffusion_unet
+
+    monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", 0)  # every layer of the small UNet takes the bf16 path
+    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: True)
+    head = _head()
+    cond = torch.randn(1, 5)
+    fp32 = head.sample(cond, _gen(0))
+    eager = _bf16_sample(head, cond)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        head.compile_denoiser()
+    assert head.is_compiled and head.packed_kind(torch.device("cpu")) is None  # outside autocast: no copies
+    compiled = _bf16_sample(head, cond)
+    assert head.is_compiled, "compilation fell back to eager on a machine that has a C++ compiler"
+    layers = _packable_layers(head)
+    assert layers and all(m._packed.graph_kind == "bf16" for m in layers)
+    torch.testing.assert_close(compiled, eager, rtol=0, atol=2e-2)
+    assert (compiled - fp32).abs().max().item() < 0.05
+
+    # the graph reads the copies: spoiling one (its weight unchanged, so it is not rebuilt) changes the trajectory
+    layer = layers[0]
+    key, copy = layer._packed.copies["bf16"]
+    saved = copy.clone()
+    copy.zero_()
+    assert (_bf16_sample(head, cond) - compiled).abs().max().item() > 1e-3
+    copy.copy_(saved)
+    # a changed weight is repacked in place before the next chunk and reaches the graph
+    with torch.no_grad():
+        layer.weight.mul_(1.5)
+    moved = _bf16_sample(head, cond)
+    assert layer._packed.copies["bf16"][1] is copy  # the same tensor, refreshed: the graph keeps its input
+    assert (moved - compiled).abs().max().item() > 1e-3
+    head._compiled_step = None
+    torch.testing.assert_close(moved, _bf16_sample(head, cond), rtol=0, atol=2e-2)  # the eager step, new weight
+
+
+def test_int8_copies_are_never_used_by_a_compiled_step():
+    from soundact.heads.cpu_weights import prepare_for_graph
+
+    head = _head()
+    head.cpu_weights = "int8"
+    assert head.packed_kind(torch.device("cpu")) == "int8"
+    head._compiled_step = object()  # compiled (the step itself is not called here)
+    assert head.packed_kind(torch.device("cpu")) is None
+    with pytest.raises(ValueError, match="only bf16 weight copies run inside a compiled graph"):
+        prepare_for_graph(head.unet, "int8")

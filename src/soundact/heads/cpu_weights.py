@@ -14,6 +14,11 @@ A layer keeps such a copy, laid out as the GEMM wants it, and uses it where the 
 The copy is rebuilt whenever the weight changes: it is keyed on the weight's storage and its in-place version
 counter, which optimizer steps, EMA updates and ``load_state_dict`` all bump. Layers too small to gain (under
 :data:`MIN_PACKED_NUMEL` weights) stay in fp32: there the casts cost more than the bytes saved.
+
+Inside a ``torch.compile`` graph the context variable and the staleness check cannot be traced, so a compiled
+caller first calls :func:`prepare_for_graph` eagerly: it brings every copy up to date (in place, so the graph's
+input keeps its identity) and stores the kind on each layer, where the graph reads it as a constant. The bf16
+copies are then ordinary inputs of the graph, and inductor fuses the casts, GroupNorm and Mish around each GEMM.
 """
 
 from __future__ import annotations
@@ -54,21 +59,36 @@ def packed_weights(kind: PackedKind | None) -> Iterator[None]:
         _KIND.reset(token)
 
 
-def _packed_kind(layer: nn.Conv1d | nn.ConvTranspose1d, x: torch.Tensor) -> PackedKind | None:
-    kind = _KIND.get()
-    if (
-        kind is None
-        or torch.is_grad_enabled()
-        or x.device.type != "cpu"
-        or x.ndim != 3
-        or layer.weight.numel() < MIN_PACKED_NUMEL
-        or layer.groups != 1
-        or layer.padding_mode != "zeros"
-        or not isinstance(layer.padding, tuple)
-        or layer.dilation != (1,)
-    ):
+def _packable(layer: nn.Conv1d | nn.ConvTranspose1d) -> bool:
+    """Whether the layer has a packed path at all: large enough, and a plain convolution."""
+    return (
+        layer.weight.numel() >= MIN_PACKED_NUMEL
+        and layer.groups == 1
+        and layer.padding_mode == "zeros"
+        and isinstance(layer.padding, tuple)
+        and layer.dilation == (1,)
+    )
+
+
+def _packed_kind(layer: PackableConv1d | PackableConvTranspose1d, x: torch.Tensor) -> PackedKind | None:
+    # in a graph being compiled, the kind prepare_for_graph stored (a constant of the graph); eagerly, the caller's
+    kind = layer._packed.graph_kind if torch.compiler.is_compiling() else _KIND.get()
+    if kind is None or torch.is_grad_enabled() or x.device.type != "cpu" or x.ndim != 3 or not _packable(layer):
         return None
     return kind
+
+
+def prepare_for_graph(module: nn.Module, kind: PackedKind | None) -> None:
+    """Before calling a compiled function over ``module``'s layers: the packable ones will run on their ``kind``
+    copy inside the graph (``None``: plain), each copy brought up to date now. Only bf16 copies can be traced
+    (int8's packed weight is an opaque object)."""
+    if kind not in (None, "bf16"):
+        raise ValueError(f"only bf16 weight copies run inside a compiled graph, got {kind!r}")
+    for layer in module.modules():
+        if isinstance(layer, (PackableConv1d, PackableConvTranspose1d)):
+            layer._packed.graph_kind = kind if _packable(layer) else None
+            if layer._packed.graph_kind == "bf16":
+                layer._bf16_copy()
 
 
 class _Packed:
@@ -76,12 +96,19 @@ class _Packed:
 
     def __init__(self) -> None:
         self.copies: dict[str, tuple[tuple[int, int], Any]] = {}
+        self.graph_kind: PackedKind | None = None  # what a compiled graph uses (see prepare_for_graph)
 
     def get(self, kind: str, weight: torch.Tensor, build: Callable[[torch.Tensor], Any]) -> Any:
+        if torch.compiler.is_compiling():
+            return self.copies[kind][1]  # brought up to date by prepare_for_graph, eagerly, before the call
         key = (weight.data_ptr(), weight._version)
         cached = self.copies.get(kind)
         if cached is None or cached[0] != key:
-            cached = (key, build(weight.detach()))
+            fresh = build(weight.detach())
+            old = None if cached is None else cached[1]
+            if isinstance(old, torch.Tensor) and isinstance(fresh, torch.Tensor) and old.shape == fresh.shape:
+                fresh = old.copy_(fresh)  # in place: a compiled graph holding this tensor sees the new values
+            cached = (key, fresh)
             self.copies[kind] = cached
         return cached[1]
 
@@ -142,8 +169,12 @@ class PackableConv1d(nn.Conv1d):
             x = F.pad(x, (pad, pad))
         return x.unsqueeze(-1) if k == 1 and stride == 1 else x.unfold(2, k, stride)
 
+    def _bf16_copy(self) -> torch.Tensor:
+        """The weight as a bf16 ``[out, in * k]`` matrix, rows (channel, tap)."""
+        return self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).to(torch.bfloat16))
+
     def _bf16_forward(self, x: torch.Tensor) -> torch.Tensor:
-        weight = self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).to(torch.bfloat16))
+        weight = self._bf16_copy()
         windows = self._windows(x.to(torch.bfloat16))
         batch, channels, length, k = windows.shape
         bias = self.bias
@@ -184,9 +215,8 @@ class PackableConvTranspose1d(nn.ConvTranspose1d):
         kind = _packed_kind(self, x) if output_size is None and self.output_padding == (0,) else None
         if kind is None:
             return super().forward(x, output_size)
-        # the weight [in, out, k] as a matrix with one row per (output channel, tap)
         if kind == "bf16":
-            weight = self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).t().to(torch.bfloat16))
+            weight = self._bf16_copy()
             batch, channels, length = x.shape
             xb = x.to(torch.bfloat16).transpose(0, 1).reshape(channels, batch * length)
             cols = torch.mm(weight, xb).to(x.dtype).reshape(-1, batch, length).transpose(0, 1)  # [B, out * k, L]
@@ -198,6 +228,10 @@ class PackableConvTranspose1d(nn.ConvTranspose1d):
             rows = x.float().transpose(1, 2).reshape(batch * length, channels)
             cols = _int8_matmul(rows, packed).reshape(batch, length, -1).transpose(1, 2).to(x.dtype)
         return self._fold(cols, length)
+
+    def _bf16_copy(self) -> torch.Tensor:
+        """The weight ``[in, out, k]`` as a bf16 matrix with one row per (output channel, tap)."""
+        return self._packed.get("bf16", self.weight, lambda w: w.reshape(w.shape[0], -1).t().to(torch.bfloat16))
 
     def _fold(self, cols: torch.Tensor, length: int) -> torch.Tensor:
         (k,), (stride,) = self.kernel_size, self.stride
@@ -217,7 +251,7 @@ def weight_bytes(module: nn.Module, kind: PackedKind | None, exclude: str | None
     packed = {
         id(m.weight)
         for m in module.modules()
-        if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and m.weight.numel() >= MIN_PACKED_NUMEL
+        if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and _packable(m)
     }
     return sum(
         p.numel() * (size if size and id(p) in packed else p.element_size())

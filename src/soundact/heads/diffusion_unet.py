@@ -28,7 +28,7 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
 from ..precision import native_bf16
 from .base import ActionHead
-from .cpu_weights import PackedKind, packed_weights
+from .cpu_weights import PackedKind, packed_weights, prepare_for_graph
 from .params import DiffusionUnetParams
 from .unet1d import ConditionalUnet1D
 
@@ -134,14 +134,14 @@ class DiffusionUnetHead(ActionHead):
 
         ``cpu_weights = "auto"`` (the default): bf16 copies where the caller asked for bf16 (CPU autocast in bf16)
         and the CPU runs bf16 natively (an emulating CPU would be ~100x slower); ``"int8"``: int8 copies on any
-        CPU (opt-in: coarser rounding); ``"fp32"``: none. Never when the step is compiled (the compiled graph is
-        the fp32 one) or off the CPU. Everything else in the loop (GroupNorm, Mish, FiLM, the small layers, the
-        scheduler) stays fp32.
+        CPU (opt-in: coarser rounding); ``"fp32"``: none. Off the CPU, never. A compiled step takes the bf16
+        copies too (as inputs of its graph), but not int8 ones, which cannot be traced. Everything else in the loop
+        (GroupNorm, Mish, FiLM, the small layers, the scheduler) stays fp32.
         """
-        if device.type != "cpu" or self._compiled_step is not None or self.cpu_weights == "fp32":
+        if device.type != "cpu" or self.cpu_weights == "fp32":
             return None
         if self.cpu_weights == "int8":
-            return "int8"
+            return "int8" if self._compiled_step is None else None
         bf16 = self._fp32_on_cpu(device) and torch.get_autocast_dtype("cpu") == torch.bfloat16
         return "bf16" if bf16 and _cpu_has_native_bf16() else None
 
@@ -243,6 +243,8 @@ class DiffusionUnetHead(ActionHead):
         with ctx:
             # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
             plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
+        if self._compiled_step is not None:
+            prepare_for_graph(self.unet, packed)  # the copies up to date, the kind a constant of the graph
         for i, t in enumerate(sched.timesteps):
             with ctx, packed_weights(packed):
                 out = self._denoise(x, plan[i])
