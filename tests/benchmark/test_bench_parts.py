@@ -58,3 +58,22 @@ def test_floor_ratio_and_median():
     part = PartTiming("head", ms=30.0, gflop=1.0, weight_mb=100.0, floor_ms=10.0)
     assert part.ratio == pytest.approx(3.0)
     assert median([3.0, 1.0, 2.0]) == 2.0 and median([4.0, 1.0, 2.0, 3.0]) == 2.5
+
+
+def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch):
+    from helpers import TINY
+    from soundact.benchmark import policy_bench
+    from soundact.benchmark.floors import MachineFloors
+    from soundact.policy import SoundActPolicy
+    from soundact.specs import load_spec
+
+    calls: list[tuple[str, str]] = []
+    monkeypatch.setattr(SoundActPolicy, "compile_for_inference",
+                        lambda self, device, precision=None: calls.append((str(device), precision)) or 0.0)
+    floors = MachineFloors(cpu="test", capability="DEFAULT", features="", native_bf16=False, bf16_reason="test",
+                           threads=1, torch="x", fp32_gflops=100.0, bf16_gflops=1.0, read_gbps=10.0, copy_gbps=10.0)
+    spec = load_spec("ours", "cpu", TINY)
+    timing = policy_bench.bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=1, compiled=True)
+    assert calls == [("cpu", "fp32")]
+    assert timing.precision == "fp32, compiled head" and timing.train_batch is None
+    assert {p.part for p in timing.parts} >= {"vision", "audio", "fusion", "chunk"}

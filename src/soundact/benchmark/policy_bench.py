@@ -92,9 +92,11 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
 
 
 def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
-                head_weights: str = "auto") -> list[PartTiming]:
+                head_weights: str = "auto", compiled: bool = False) -> list[PartTiming]:
     policy = _fitted_policy(spec).eval()
     policy.set_head_weights(head_weights)
+    if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
+        policy.compile_for_inference("cpu", precision)
     obs = random_batch(spec, 1)
     peak = floors.peak_gflops(precision) * 1e9
     bw = floors.read_gbps * 1e9
@@ -169,10 +171,13 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
-               repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto") -> SpecTiming:
-    """``head_weights="int8"`` (chunk only; training is the same) labels its rows ``<precision>, int8 head``."""
+               repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto",
+               compiled: bool = False) -> SpecTiming:
+    """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``
+    (both are about the chunk; ask for no training with them, it would be the same)."""
     label = precision if head_weights == "auto" else f"{precision}, {head_weights} head"
-    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights))
+    label += ", compiled head" if compiled else ""
+    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled))
     if train_batch:
         out.train_batch = train_batch
         out.train_step_s, out.train_floor_s = train_throughput(spec, floors, precision, train_batch, train_repeats)

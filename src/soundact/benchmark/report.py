@@ -174,6 +174,11 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             log(f"{spec.name} (fp32, int8 head): chunk parts ...")
             timings.append(bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=repeats,
                                       head_weights="int8"))
+            # the opt-in compiled step (`--compile`), at the precision `auto` picks; its compilation is not timed
+            chosen = precisions_to_run(spec)[0]
+            log(f"{spec.name} ({chosen}, compiled head): compiling, then chunk parts ...")
+            timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
+                                      compiled=True))
     log("simulator ...")
     sims = sim_speed(60 if quick else 150)
     lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
