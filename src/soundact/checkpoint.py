@@ -141,7 +141,10 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu"):
     with pretrained_weights_replaced():  # the checkpoint holds every weight: its spec's CLIP file is not needed
         policy = SoundActPolicy(spec)
     load_state_strict(policy, tensors, str(path))
-    return policy.to(device).eval()
+    policy = policy.to(device).eval()
+    if torch.device(device).type == "cpu":
+        policy.channels_last_encoders()  # faster convolutions at inference on a CPU (see the method)
+    return policy
 
 
 def load_state_strict(policy: torch.nn.Module, tensors: dict[str, torch.Tensor], where: str) -> None:

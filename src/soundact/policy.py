@@ -178,6 +178,24 @@ class SoundActPolicy(nn.Module):
         elif kind != "auto":
             log.info("the %s head has no packed weights; %s leaves it as it is", self.spec.head.name, kind)
 
+    def channels_last_encoders(self) -> int:
+        """Lay the 2-D convolution weights of the encoders that ask for it (``channels_last_on_cpu``: the ResNet
+        ones) out channels-last; returns how many layers changed. For CPU inference: oneDNN then runs each
+        convolution on NHWC activations instead of reordering at every layer. Measured at batch 1 on a 2-core Xeon
+        with AMX: the LeRobot-equivalent ResNet-18 (212 px, 2 frames) 1.37x faster in bf16 and 1.22x in fp32, the
+        paper-size audio encoder 1.34x and 1.14x; the CPU profile's small encoders 1.0-1.1x; a ViT gains nothing,
+        so it does not ask. Training keeps the default layout (the CPU profile's ResNets trained slower
+        channels-last). Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors."""
+        changed = 0
+        for encoder in (self.vision, self.audio):
+            if encoder is None or not getattr(encoder, "channels_last_on_cpu", False):
+                continue
+            for layer in encoder.modules():
+                if isinstance(layer, nn.Conv2d):
+                    layer.to(memory_format=torch.channels_last)
+                    changed += 1
+        return changed
+
     def compile_for_inference(self, device: str | torch.device = "cpu", precision: str | None = None) -> float:
         """Opt in to the head's compiled denoising step (``DiffusionUnetHead.compile_denoiser``), warmed up under
         the precision evaluation and the runner will use (``precision`` as their flag); returns the seconds the

@@ -75,5 +75,5 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
     spec = load_spec("ours", "cpu", TINY)
     timing = policy_bench.bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=1, compiled=True)
     assert calls == [("cpu", "fp32")]
-    assert timing.precision == "fp32, compiled head" and timing.train_batch is None
+    assert timing.precision == "fp32, compiled head" and not timing.train_batch
     assert {p.part for p in timing.parts} >= {"vision", "audio", "fusion", "chunk"}

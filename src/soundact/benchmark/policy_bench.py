@@ -94,6 +94,7 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
 def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
                 head_weights: str = "auto", compiled: bool = False) -> list[PartTiming]:
     policy = _fitted_policy(spec).eval()
+    policy.channels_last_encoders()  # as load_policy lays a policy out for CPU inference
     policy.set_head_weights(head_weights)
     if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
         policy.compile_for_inference("cpu", precision)

@@ -18,6 +18,9 @@ class AudioEncoder(nn.Module):
 
     Params: type[ComponentParams] = ComponentParams
     n_tokens: int = 1
+    #: lay this encoder's 2-D convolution weights out channels-last for CPU inference (see
+    #: ``SoundActPolicy.channels_last_encoders``): worth it for a convolutional backbone, not for a ViT
+    channels_last_on_cpu: bool = False
 
     def __init__(self, params: ComponentParams, *, out_dim: int, sample_rate: int, num_samples: int, channels: int):
         super().__init__()

@@ -18,6 +18,7 @@ from .params import SpectrogramParams
 
 class SpectrogramEncoder(AudioEncoder):
     Params = SpectrogramParams
+    channels_last_on_cpu = True  # a ResNet-18: NHWC convolutions are faster at inference (see the policy)
 
     def __init__(self, params: SpectrogramParams, **context):
         super().__init__(params, **context)

@@ -15,6 +15,9 @@ class VisionEncoder(nn.Module):
     """
 
     Params: type[ComponentParams] = ComponentParams
+    #: lay this encoder's 2-D convolution weights out channels-last for CPU inference (see
+    #: ``SoundActPolicy.channels_last_encoders``): worth it for a convolutional backbone, not for a ViT
+    channels_last_on_cpu: bool = False
 
     def __init__(self, params: ComponentParams, *, out_dim: int, image_size: int, n_frames: int):
         super().__init__()

@@ -12,6 +12,7 @@ from .params import ResNetEncoderParams
 
 class ResNetEncoder(VisionEncoder):
     Params = ResNetEncoderParams
+    channels_last_on_cpu = True  # a ResNet-18: NHWC convolutions are faster at inference (see the policy)
 
     def __init__(self, params: ResNetEncoderParams, **context):
         super().__init__(params, **context)
