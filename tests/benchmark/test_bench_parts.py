@@ -77,3 +77,25 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
     assert calls == [("cpu", "fp32")]
     assert timing.precision == "fp32, compiled head" and not timing.train_batch
     assert {p.part for p in timing.parts} >= {"vision", "audio", "fusion", "chunk"}
+
+
+def test_the_interleaved_rounds_give_the_median_ratio_and_its_range():
+    from soundact.benchmark.floors import MachineFloors
+
+    rounds = report.Interleaved(ours={"bf16": [100.0, 120.0, 90.0], "fp32": [200.0, 210.0, 190.0]},
+                                lerobot=[300.0, 240.0, 360.0])
+    assert rounds.ratios("bf16") == pytest.approx([3.0, 2.0, 4.0])
+    floors = MachineFloors(cpu="test", capability="DEFAULT", features="", native_bf16=True, bf16_reason="test",
+                           threads=2, torch="x", fp32_gflops=100.0, bf16_gflops=200.0, read_gbps=10.0, copy_gbps=10.0)
+    lerobot = {"lerobot_version": "0.4.4", "torch_version": "x", "chunk_ms_median": 300.0}
+    md, rows = report.render(floors, [], [], lerobot, "", "soundact bench", 1.0, rounds)
+    line = next(ln for ln in md.splitlines() if ln.startswith("| bf16 |") and "**" in ln)
+    assert "| 100 | 300 | **3.00x** | 2.00x - 4.00x |" in line  # medians of the rounds, not of the pooled times
+    fp32 = next(ln for ln in md.splitlines() if ln.startswith("| fp32 |") and "**" in ln)
+    assert "**1.50x**" in fp32 and "1.14x - 1.89x" in fp32
+    assert {r["precision"] for r in rows if r["part"] == "chunk speed-up, interleaved"} == {"bf16", "fp32"}
+
+
+def test_the_probe_measures_only_the_chunk_when_asked():
+    cfg = __import__("soundact.benchmark.lerobot_probe", fromlist=["parse_config"]).parse_config('{"train_batch": 0}')
+    assert cfg["train_batch"] == 0

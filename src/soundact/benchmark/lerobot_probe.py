@@ -14,7 +14,7 @@ fp32 under ``torch.set_num_threads(threads)``:
   (what ``predict_action_chunk`` calls once the observation queue is stacked) and the postprocessor; also its two
   parts alone: the conditioning (ResNet + spatial softmax + state, ``_prepare_global_conditioning``) and the
   denoising loop (``conditional_sample``: every UNet step and scheduler update);
-- one training step at ``train_batch``: preprocessor, forward loss, backward, gradient clipping at 10 (as LeRobot's
+- one training step at ``train_batch`` (0: none, the chunk only): preprocessor, forward loss, backward, gradient clipping at 10 (as LeRobot's
   ``update_policy``), AdamW step with LeRobot's preset hyper-parameters, zero_grad.
 
 Medians over ``repeats`` after ``warmup`` untimed calls. Stdout gets exactly one JSON line; everything else
@@ -47,7 +47,7 @@ FIELDS: dict[str, tuple[object, str]] = {
     "n_groups": (8, "int"),
     "num_inference_steps": (16, "int"),
     "num_train_timesteps": (100, "int"),
-    "train_batch": (64, "int"),
+    "train_batch": (64, "int0"),
     "repeats": (3, "int"),
     "warmup": (1, "int0"),
     "threads": (2, "int"),
@@ -215,6 +215,28 @@ def measure(lr: dict, cfg: dict) -> dict:
     if n_out != (1, cfg["n_action_steps"], cfg["action_dim"]):
         raise RuntimeError(f"a chunk has shape {list(n_out)}, expected [1, {cfg['n_action_steps']}, {cfg['action_dim']}]")
 
+    chunk_ms = [1e3 * x for x in chunk_s]
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    out = {
+        "lerobot_version": importlib.metadata.version("lerobot"),
+        "torch_version": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "precision": "fp32",
+        "device": "cpu",
+        "chunk_shape": list(n_out),
+        "chunk_ms": [round(x, 2) for x in chunk_ms],
+        "chunk_ms_median": round(statistics.median(chunk_ms), 2),
+        "vision_ms_median": round(1e3 * statistics.median(vision_s), 2),
+        "unet_ms_median": round(1e3 * statistics.median(unet_s), 2),
+        "unet_step_ms_median": round(1e3 * statistics.median(unet_s) / cfg["num_inference_steps"], 2),
+        "params_unet": count(policy.diffusion.unet),
+        "params_vision": count(policy.diffusion.rgb_encoder),
+        "params_total": count(policy),
+        "config": cfg,
+    }
+    if not cfg["train_batch"]:
+        return out
+
     # (b) one training step at train_batch
     policy.train()
     b = cfg["train_batch"]
@@ -235,30 +257,13 @@ def measure(lr: dict, cfg: dict) -> dict:
             raise RuntimeError(f"the training loss is not finite: {loss.item()}")
 
     train_s = _timed(train_step, reps, warm)  # the warm-up also allocates AdamW's state
-
-    chunk_ms = [1e3 * x for x in chunk_s]
     train_med = statistics.median(train_s)
-    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
-    return {
-        "lerobot_version": importlib.metadata.version("lerobot"),
-        "torch_version": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "precision": "fp32",
-        "device": "cpu",
-        "chunk_shape": list(n_out),
-        "chunk_ms": [round(x, 2) for x in chunk_ms],
-        "chunk_ms_median": round(statistics.median(chunk_ms), 2),
-        "vision_ms_median": round(1e3 * statistics.median(vision_s), 2),
-        "unet_ms_median": round(1e3 * statistics.median(unet_s), 2),
-        "unet_step_ms_median": round(1e3 * statistics.median(unet_s) / cfg["num_inference_steps"], 2),
+    out.update({
         "train_step_s": [round(x, 4) for x in train_s],
         "train_step_s_median": round(train_med, 4),
         "train_samples_per_s": round(b / train_med, 3),
-        "params_unet": count(policy.diffusion.unet),
-        "params_vision": count(policy.diffusion.rgb_encoder),
-        "params_total": count(policy),
-        "config": cfg,
-    }
+    })
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,13 +10,14 @@ import json
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from datetime import date
 from pathlib import Path
 
 import torch
 
 from ..specs import PolicySpec, load_spec, resolve_spec
-from .floors import MachineFloors, measure_floors
+from .floors import MachineFloors, measure_floors, median
 from .policy_bench import SpecTiming, bench_spec, precisions_to_run
 
 # LeRobot 0.4.4's DiffusionPolicy as the issue measured it: ResNet-18 (GroupNorm) at 212 px, 2 observation steps,
@@ -54,6 +55,56 @@ def run_lerobot(python: str, config: dict, timeout_s: float = 1800) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+@dataclass
+class Interleaved:
+    """Chunk times taken in turn with LeRobot's: ``ours[label][r]`` and ``lerobot[r]`` are round ``r``'s medians."""
+
+    ours: dict[str, list[float]]
+    lerobot: list[float]
+
+    def ratios(self, label: str) -> list[float]:
+        return [lr / o for o, lr in zip(self.ours[label], self.lerobot)]
+
+
+def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int, log=print) -> Interleaved:
+    """Our chunk in each variant of the equivalent spec, then LeRobot's (chunk only), in turn, ``rounds`` times.
+
+    A virtual machine's speed can drift by tens of percent within minutes, so a ratio of two figures taken minutes
+    apart says little; within a round, ours and LeRobot's are less than a minute apart, and the table reports the
+    median of the rounds' ratios with their range."""
+    import copy
+
+    from ..policy import SoundActPolicy
+    from .floors import timed
+    from .policy_bench import _autocast, _fitted_policy, random_batch
+
+    base = _fitted_policy(spec).eval()
+    base.channels_last_encoders()
+    obs = random_batch(spec, 1)
+    chosen = precisions_to_run(spec)
+    variants: dict[str, tuple[SoundActPolicy, str, str]] = {p: (base, p, "auto") for p in chosen}
+    variants["fp32, int8 head"] = (base, "fp32", "int8")
+    compiled = copy.deepcopy(base)
+    compiled.compile_for_inference("cpu", chosen[0])
+    variants[f"{chosen[0]}, compiled head"] = (compiled, chosen[0], "auto")
+    config = lerobot_config(spec, repeats, train_batch=0)
+    out = Interleaved({label: [] for label in variants}, [])
+    for r in range(rounds):
+        log(f"side by side with LeRobot, round {r + 1} of {rounds} ...")
+        for label, (policy, precision, weights) in variants.items():
+            policy.set_head_weights(weights)
+
+            def chunk(policy=policy, precision=precision):
+                with torch.no_grad(), _autocast(precision):
+                    return policy.predict_action_chunk(obs)
+
+            chunk()
+            out.ours[label].append(1e3 * median(timed(chunk, repeats)))
+        out.lerobot.append(float(run_lerobot(python, config)["chunk_ms_median"]))
+    base.set_head_weights("auto")
+    return out
+
+
 def sim_speed(steps: int = 150) -> list[tuple[str, float]]:
     from ..sim.bench import measure
 
@@ -69,7 +120,8 @@ def _fmt(x: float, digits: int = 1) -> str:
 
 
 def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[str, float]],
-           lerobot: dict | None, lerobot_note: str, command: str, seconds: float) -> tuple[str, list[dict]]:
+           lerobot: dict | None, lerobot_note: str, command: str, seconds: float,
+           interleaved: Interleaved | None = None) -> tuple[str, list[dict]]:
     f = floors
     lines = [
         "# Performance",
@@ -141,6 +193,22 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
                 csv_rows.append({"section": "lerobot", "spec": t.spec, "precision": t.precision,
                                  "part": "train speed-up", "value": round(t.train_samples_per_s / lr_sps, 3),
                                  "unit": "x", "floor": ""})
+    if interleaved is not None and interleaved.lerobot:
+        n = len(interleaved.lerobot)
+        lines += ["", f"Chunk at batch 1 taken in turn: in each of {n} rounds, every variant of ours (medians of the "
+                  "repeats), then LeRobot's (a fresh probe, chunk only), less than a minute apart. The speed-up is the "
+                  "median of the rounds' ratios, with their range; it is the figure to compare with LeRobot, since "
+                  "the machine's speed drifts between the table above and the probe's run.", "",
+                  "| precision (ours) | ours ms | LeRobot ms | speed-up | range over rounds |",
+                  "| --- | ---: | ---: | ---: | --- |"]
+        lr_ms = median(interleaved.lerobot)
+        for label, times in interleaved.ours.items():
+            ratios = interleaved.ratios(label)
+            mid, ours_ms = median(ratios), median(times)
+            lines.append(f"| {label} | {ours_ms:.0f} | {lr_ms:.0f} | **{mid:.2f}x** | {min(ratios):.2f}x - "
+                         f"{max(ratios):.2f}x |")
+            csv_rows.append({"section": "lerobot", "spec": LEROBOT_EQUIVALENT["name"], "precision": label,
+                             "part": "chunk speed-up, interleaved", "value": round(mid, 3), "unit": "x", "floor": ""})
     lines += ["", "## Simulator", "", "| configuration | steps/s | x real time (20 steps/s) |", "| --- | ---: | ---: |"]
     for label, sps in sims:
         lines.append(f"| {label} | {sps:.0f} | {sps / 20:.1f} |")
@@ -151,7 +219,7 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
 
 def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | None = None, *,
               lerobot_python: str | None = None, repeats: int = 5, paper_train_batch: int = 8,
-              quick: bool = False, log=print) -> str:
+              quick: bool = False, rounds: int = 3, log=print) -> str:
     """Everything in one process; the LeRobot probe (if asked) runs last, alone."""
     t0 = time.time()
     log("measuring the machine's floors ...")
@@ -181,16 +249,19 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
                                       compiled=True))
     log("simulator ...")
     sims = sim_speed(60 if quick else 150)
+    interleaved: Interleaved | None = None
     lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
     if lerobot_python:
         equiv = resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent")
         log("LeRobot's DiffusionPolicy, from its own environment ...")
         try:
             lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size))
+            if not quick:
+                interleaved = interleaved_chunks(equiv, lerobot_python, rounds, repeats, log)
         except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
             note = f"the probe did not give a result: {exc}"
     command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
-    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0)
+    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved)
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text(md)

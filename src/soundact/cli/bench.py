@@ -7,7 +7,7 @@ def run(args) -> int:
     from ..benchmark.report import run_bench
 
     md = run_bench(args.out, args.csv, lerobot_python=args.lerobot, repeats=args.repeats,
-                   paper_train_batch=args.paper_train_batch, quick=args.quick,
+                   paper_train_batch=args.paper_train_batch, quick=args.quick, rounds=args.rounds,
                    log=(lambda *_: None) if args.no_progress else print)
     print(md)
     return 0
@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (the median is reported)")
     p.add_argument("--paper-train-batch", type=int, default=8,
                    help="batch for the paper-size training figure (its spec's 64 takes minutes per step on a CPU)")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="with --lerobot: rounds of our chunk and LeRobot's taken in turn (the speed-up's median)")
     p.add_argument("--quick", action="store_true", help="only ours@cpu, fewer repeats (a smoke run)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
