@@ -99,3 +99,28 @@ def test_the_interleaved_rounds_give_the_median_ratio_and_its_range():
 def test_the_probe_measures_only_the_chunk_when_asked():
     cfg = __import__("soundact.benchmark.lerobot_probe", fromlist=["parse_config"]).parse_config('{"train_batch": 0}')
     assert cfg["train_batch"] == 0
+
+
+def test_the_floors_are_the_faster_measurement_and_every_floor_follows_them():
+    from soundact.benchmark.floors import MachineFloors
+    from soundact.benchmark.policy_bench import SpecTiming
+
+    def floors(fp32, bf16, read):
+        return MachineFloors(cpu="t", capability="x", native_bf16=True, bf16_reason="t", features="", threads=2,
+                             torch="x", fp32_gflops=fp32, bf16_gflops=bf16, read_gbps=read, copy_gbps=read)
+
+    slow, fast = floors(100.0, 400.0, 10.0), floors(200.0, 300.0, 20.0)
+    best = slow.best_of(fast)
+    assert (best.fp32_gflops, best.bf16_gflops, best.read_gbps) == (200.0, 400.0, 20.0)
+    timing = SpecTiming("s", "bf16, compiled head", [
+        PartTiming("vision", 10.0, gflop=4.0, weight_mb=10.0, floor_ms=0.0),   # compute bound: 4 GFLOP / 400
+        PartTiming("head (2 steps)", 10.0, gflop=0.2, weight_mb=100.0, floor_ms=0.0),  # bytes: 100 MB / 20 GB/s
+        PartTiming("head, one step", 5.0, gflop=0.1, weight_mb=50.0, floor_ms=0.0),
+        PartTiming("chunk", 21.0, gflop=4.2, weight_mb=110.0, floor_ms=0.0),
+    ], train_batch=8, compute_precision="bf16", train_gflop=80.0)
+    timing.refloor(best)
+    floors_ms = {p.part: p.floor_ms for p in timing.parts}
+    assert floors_ms["vision"] == pytest.approx(10.0) and floors_ms["head (2 steps)"] == pytest.approx(5.0)
+    assert floors_ms["head, one step"] == pytest.approx(2.5)
+    assert floors_ms["chunk"] == pytest.approx(15.0)  # the sum of its parts' floors, not one max over its totals
+    assert timing.train_floor_s == pytest.approx(0.2)

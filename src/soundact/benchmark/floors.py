@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 
@@ -89,6 +89,17 @@ class MachineFloors:
 
     def peak_gflops(self, precision: str) -> float:
         return self.bf16_gflops if precision == "bf16" else self.fp32_gflops
+
+    def floor_ms(self, gflop: float, weight_mb: float, precision: str) -> float:
+        """The least time ``gflop`` of arithmetic at ``precision`` and reading ``weight_mb`` can take here."""
+        return 1e3 * max(gflop / self.peak_gflops(precision), weight_mb / 1e3 / self.read_gbps)
+
+    def best_of(self, other: MachineFloors) -> MachineFloors:
+        """The faster of two measurements of each rate: a virtual machine's speed drifts during a long run, and the
+        floor must be what the machine can do at its best, so a slow moment never makes a ratio look good."""
+        return replace(self, fp32_gflops=max(self.fp32_gflops, other.fp32_gflops),
+                       bf16_gflops=max(self.bf16_gflops, other.bf16_gflops),
+                       read_gbps=max(self.read_gbps, other.read_gbps), copy_gbps=max(self.copy_gbps, other.copy_gbps))
 
 
 def measure_floors() -> MachineFloors:

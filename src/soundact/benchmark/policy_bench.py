@@ -43,6 +43,19 @@ class SpecTiming:
     train_step_s: float = float("nan")
     train_samples_per_s: float = float("nan")
     train_floor_s: float = float("nan")
+    compute_precision: str = "fp32"  # the arithmetic's precision, whose GEMM rate the floors use
+    train_gflop: float = float("nan")  # one step's arithmetic: 3 x the forward's
+
+    def refloor(self, floors: MachineFloors) -> None:
+        """Recompute every floor from the parts' work with ``floors`` (the best rates seen in the run)."""
+        for p in self.parts:
+            if p.part != "chunk":
+                p.floor_ms = floors.floor_ms(p.gflop, p.weight_mb, self.compute_precision)
+        for p in self.parts:
+            if p.part == "chunk":
+                p.floor_ms = sum(q.floor_ms for q in self.parts if q.part not in ("chunk", "head, one step"))
+        if self.train_batch:
+            self.train_floor_s = self.train_gflop / floors.peak_gflops(self.compute_precision)
 
 
 def _autocast(precision: str):
@@ -99,12 +112,10 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
     if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
         policy.compile_for_inference("cpu", precision)
     obs = random_batch(spec, 1)
-    peak = floors.peak_gflops(precision) * 1e9
-    bw = floors.read_gbps * 1e9
     steps = getattr(policy.head.params, "num_inference_steps", 1)
 
     def floor_ms(gflop: float, mb: float) -> float:
-        return 1e3 * max(gflop * 1e9 / peak, mb * 1e6 / bw)
+        return floors.floor_ms(gflop, mb, precision)
 
     parts: list[PartTiming] = []
     with torch.no_grad(), _autocast(precision):
@@ -146,8 +157,8 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
 
 
 def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, batch: int,
-                     repeats: int = 3) -> tuple[float, float]:
-    """(seconds per optimizer step, floor seconds) at ``batch``: forward loss, backward, clip, AdamW, EMA, built
+                     repeats: int = 3) -> tuple[float, float, float]:
+    """(seconds per optimizer step, floor seconds, GFLOP of one step) at ``batch``: forward loss, backward, clip, AdamW, EMA, built
     as the trainer builds them."""
     from ..train.trainer import clip_gradients, make_ema, make_optimizer
 
@@ -168,7 +179,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     with _autocast(precision):
         fwd_gflop = _flops(lambda: policy.compute_loss(data))
     floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
-    return median(timed(step, repeats)), floor
+    return median(timed(step, repeats)), floor, 3 * fwd_gflop
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
@@ -178,10 +189,12 @@ def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train
     (both are about the chunk; ask for no training with them, it would be the same)."""
     label = precision if head_weights == "auto" else f"{precision}, {head_weights} head"
     label += ", compiled head" if compiled else ""
-    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled))
+    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled),
+                     compute_precision=precision)
     if train_batch:
         out.train_batch = train_batch
-        out.train_step_s, out.train_floor_s = train_throughput(spec, floors, precision, train_batch, train_repeats)
+        out.train_step_s, out.train_floor_s, out.train_gflop = train_throughput(spec, floors, precision, train_batch,
+                                                                                train_repeats)
         out.train_samples_per_s = train_batch / out.train_step_s
     return out
 

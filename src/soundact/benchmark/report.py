@@ -121,8 +121,15 @@ def _fmt(x: float, digits: int = 1) -> str:
 
 def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[str, float]],
            lerobot: dict | None, lerobot_note: str, command: str, seconds: float,
-           interleaved: Interleaved | None = None) -> tuple[str, list[dict]]:
+           interleaved: Interleaved | None = None,
+           measured: tuple[MachineFloors, MachineFloors] | None = None) -> tuple[str, list[dict]]:
     f = floors
+    start, end = measured if measured is not None else (f, f)
+
+    def seen(attr: str, digits: int = 0) -> str:
+        a, b = getattr(start, attr), getattr(end, attr)
+        return f"{getattr(f, attr):.{digits}f}" + (f" (start {a:.{digits}f}, end {b:.{digits}f})" if measured else "")
+
     lines = [
         "# Performance",
         "",
@@ -137,9 +144,13 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         f"| CPU | {f.cpu} ({f.capability}; flags {f.features or 'none of avx2/avx512/amx'}) |",
         f"| bf16 | {'native' if f.native_bf16 else 'emulated'}: {f.bf16_reason} |",
         f"| threads | {f.threads} (torch {f.torch}) |",
-        f"| fp32 GEMM | {f.fp32_gflops:.0f} GFLOP/s |",
-        f"| bf16 GEMM | {f.bf16_gflops:.1f} GFLOP/s |",
-        f"| memory read / copy | {f.read_gbps:.1f} / {f.copy_gbps:.1f} GB/s |",
+        f"| fp32 GEMM | {seen('fp32_gflops')} GFLOP/s |",
+        f"| bf16 GEMM | {seen('bf16_gflops')} GFLOP/s |",
+        f"| memory read | {seen('read_gbps', 1)} GB/s |",
+        f"| memory copy | {seen('copy_gbps', 1)} GB/s |",
+        "",
+        "Each rate was measured at the start and at the end of the run; the floors use the faster of the two, so a "
+        "slow moment of the machine never makes a ratio to its floor look better.",
         "",
         "## Action chunk at batch 1, by part",
         "",
@@ -249,6 +260,11 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
                                       compiled=True))
     log("simulator ...")
     sims = sim_speed(60 if quick else 150)
+    log("the machine's floors again ...")
+    at_start, at_end = floors, measure_floors()
+    floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
+    for t in timings:
+        t.refloor(floors)
     interleaved: Interleaved | None = None
     lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
     if lerobot_python:
@@ -261,7 +277,8 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
         except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
             note = f"the probe did not give a result: {exc}"
     command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
-    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved)
+    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved,
+                      measured=(at_start, at_end))
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text(md)
