@@ -10,6 +10,7 @@ never used (from 100000 on) and prints SR / PSR with a 95 % Wilson interval, per
 puts every convolution of the head on its packed copy (normally only layers of 512 k weights and more, which the
 CPU profile's head does not have), to see what the rounding does to success on a trained policy; without
 ``--int8`` that copy is bf16, and only where the loop would use it (bf16 precision on a native-bf16 CPU).
+``--compile`` runs the head's compiled step (``soundact eval --compile``), on those copies where they are used.
 """
 
 from __future__ import annotations
@@ -30,12 +31,15 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=100_000)
     ap.add_argument("--int8", action="store_true")
     ap.add_argument("--pack-every-layer", action="store_true")
+    ap.add_argument("--compile", action="store_true")
     a = ap.parse_args()
     if a.pack_every_layer:
         cpu_weights.MIN_PACKED_NUMEL = 0
     policy = load_policy(a.checkpoint)
     if a.int8:
         policy.head.cpu_weights = "int8"
+    if a.compile:
+        print(f"compiled the denoising step in {policy.compile_for_inference('cpu'):.1f} s")
     scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
     report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
     n = len(report.episodes)
