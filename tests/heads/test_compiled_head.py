@@ -187,3 +187,21 @@ def test_int8_copies_are_never_used_by_a_compiled_step():
     assert head.packed_kind(torch.device("cpu")) is None
     with pytest.raises(ValueError, match="only bf16 weight copies run inside a compiled graph"):
         prepare_for_graph(head.unet, "int8")
+
+
+def test_inside_a_graph_every_layer_takes_its_bf16_copy():
+    """Eagerly only layers of MIN_PACKED_NUMEL weights pack (the small head here has none); in a compiled graph the
+    casts are fused, so every layer does (MIN_GRAPH_PACKED_NUMEL)."""
+    import pickle
+
+    from soundact.heads.cpu_weights import MIN_PACKED_NUMEL, _packable, prepare_for_graph
+
+    head = _head()
+    layers = _packable_layers(head)
+    assert layers and all(m.weight.numel() < MIN_PACKED_NUMEL and not _packable(m) for m in layers)
+    prepare_for_graph(head.unet, "bf16")
+    assert all(m._packed.graph_kind == "bf16" and m._packed.copies["bf16"][1].dtype == torch.bfloat16 for m in layers)
+    restored = pickle.loads(pickle.dumps(layers[0]))  # copies and kind are not pickled: rebuilt where used
+    assert restored._packed.graph_kind is None and not restored._packed
+    prepare_for_graph(head.unet, None)
+    assert all(m._packed.graph_kind is None for m in layers)

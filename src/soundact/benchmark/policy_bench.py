@@ -142,7 +142,8 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
         # every denoising step reads the UNet's weights once (its large convolutions' bf16 copies, where the loop
         # uses them); the FiLM projections are read once per chunk
         packed = policy.head.packed_kind(torch.device("cpu")) if isinstance(policy.head, DiffusionUnetHead) else None
-        per_step = weight_bytes(policy.head, packed, exclude=".film.") / 1e6
+        in_graph = bool(getattr(policy.head, "is_compiled", False))
+        per_step = weight_bytes(policy.head, packed, exclude=".film.", in_graph=in_graph) / 1e6
         mb = steps * per_step + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
         head_ms = 1e3 * median(timed(run, repeats))
         parts.append(PartTiming(f"head ({steps} steps)", head_ms, gf, mb, floor_ms(gf, mb)))

@@ -41,6 +41,10 @@ PackedKind = Literal["bf16", "int8"]
 # 256-channel layers, so the CPU profile's head (at most 328 k per layer; no faster either way) keeps its exact
 # fp32 numbers.
 MIN_PACKED_NUMEL = 1 << 19
+# inside a compiled graph the casts and the im2col are fused with their neighbours, so the small layers gain too
+# (measured on that Xeon, a whole compiled step on bf16 copies: the CPU profile's head 4.39 -> 3.79 ms, the
+# paper-size one 11.1 -> 10.5 ms, against packing only the layers above MIN_PACKED_NUMEL)
+MIN_GRAPH_PACKED_NUMEL = 0
 
 log = logging.getLogger(__name__)
 _int8_unavailable: str | None = None  # why this torch cannot pack int8 weights, once found
@@ -59,10 +63,11 @@ def packed_weights(kind: PackedKind | None) -> Iterator[None]:
         _KIND.reset(token)
 
 
-def _packable(layer: nn.Conv1d | nn.ConvTranspose1d) -> bool:
-    """Whether the layer has a packed path at all: large enough, and a plain convolution."""
+def _packable(layer: nn.Conv1d | nn.ConvTranspose1d, in_graph: bool = False) -> bool:
+    """Whether the layer has a packed path: large enough (eagerly, or inside a compiled graph), and a plain
+    convolution."""
     return (
-        layer.weight.numel() >= MIN_PACKED_NUMEL
+        layer.weight.numel() >= (MIN_GRAPH_PACKED_NUMEL if in_graph else MIN_PACKED_NUMEL)
         and layer.groups == 1
         and layer.padding_mode == "zeros"
         and isinstance(layer.padding, tuple)
@@ -72,8 +77,9 @@ def _packable(layer: nn.Conv1d | nn.ConvTranspose1d) -> bool:
 
 def _packed_kind(layer: PackableConv1d | PackableConvTranspose1d, x: torch.Tensor) -> PackedKind | None:
     # in a graph being compiled, the kind prepare_for_graph stored (a constant of the graph); eagerly, the caller's
-    kind = layer._packed.graph_kind if torch.compiler.is_compiling() else _KIND.get()
-    if kind is None or torch.is_grad_enabled() or x.device.type != "cpu" or x.ndim != 3 or not _packable(layer):
+    in_graph = torch.compiler.is_compiling()
+    kind = layer._packed.graph_kind if in_graph else _KIND.get()
+    if kind is None or torch.is_grad_enabled() or x.device.type != "cpu" or x.ndim != 3 or not _packable(layer, in_graph):
         return None
     return kind
 
@@ -81,18 +87,21 @@ def _packed_kind(layer: PackableConv1d | PackableConvTranspose1d, x: torch.Tenso
 def prepare_for_graph(module: nn.Module, kind: PackedKind | None) -> None:
     """Before calling a compiled function over ``module``'s layers: the packable ones will run on their ``kind``
     copy inside the graph (``None``: plain), each copy brought up to date now. Only bf16 copies can be traced
-    (int8's packed weight is an opaque object)."""
+    (int8's packed weight is an opaque object). The kind is stored on the layers, so every thread sampling this
+    model shares it: sample one model under one precision at a time."""
     if kind not in (None, "bf16"):
         raise ValueError(f"only bf16 weight copies run inside a compiled graph, got {kind!r}")
     for layer in module.modules():
         if isinstance(layer, (PackableConv1d, PackableConvTranspose1d)):
-            layer._packed.graph_kind = kind if _packable(layer) else None
+            layer._packed.graph_kind = kind if _packable(layer, in_graph=True) else None
             if layer._packed.graph_kind == "bf16":
                 layer._bf16_copy()
 
 
 class _Packed:
     """A layer's packed weight copies, one per kind, each rebuilt when the weight changes."""
+
+    graph_kind: PackedKind | None = None  # (the class default: also what an unpickled layer starts with)
 
     def __init__(self) -> None:
         self.copies: dict[str, tuple[tuple[int, int], Any]] = {}
@@ -244,14 +253,15 @@ class PackableConvTranspose1d(nn.ConvTranspose1d):
         return out
 
 
-def weight_bytes(module: nn.Module, kind: PackedKind | None, exclude: str | None = None) -> int:
+def weight_bytes(module: nn.Module, kind: PackedKind | None, exclude: str | None = None, in_graph: bool = False) -> int:
     """Bytes of parameters one forward pass of ``module`` reads: the weights of layers that take the ``kind`` path
-    at its size (2 bytes bf16, 1 byte int8), everything else at its stored size (for the benchmark's floors)."""
+    at its size (2 bytes bf16, 1 byte int8), everything else at its stored size (for the benchmark's floors);
+    ``in_graph``: as a compiled step runs it."""
     size = {"bf16": 2, "int8": 1}.get(kind or "")
     packed = {
         id(m.weight)
         for m in module.modules()
-        if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and _packable(m)
+        if size and isinstance(m, (PackableConv1d, PackableConvTranspose1d)) and _packable(m, in_graph)
     }
     return sum(
         p.numel() * (size if size and id(p) in packed else p.element_size())
