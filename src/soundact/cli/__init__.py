@@ -31,8 +31,9 @@ class CliError(SoundactError):
 def add_inference_flags(p: argparse.ArgumentParser) -> None:
     """``--compile`` and ``--head-weights``, shared by the commands that run a policy (eval, run)."""
     p.add_argument("--compile", action="store_true",
-                   help="run the diffusion head's denoising step through torch.compile: faster chunks after a "
-                        "one-off compilation of tens of seconds at start-up (falls back to eager with a warning)")
+                   help="run the diffusion head's denoising step through torch.compile (on the bf16 weight copies "
+                        "where those are used): faster chunks after a one-off compilation of tens of seconds at "
+                        "start-up (falls back to eager with a warning)")
     p.add_argument("--head-weights", choices=["auto", "fp32", "int8"], default="auto",
                    help="the diffusion head's large convolutions on a CPU: auto (bf16 copies where the precision "
                         "is bf16 and the CPU has native bf16, else fp32), fp32, or int8 copies (a quarter of the "
@@ -42,7 +43,8 @@ def add_inference_flags(p: argparse.ArgumentParser) -> None:
 def apply_inference_flags(policy, args: argparse.Namespace) -> None:
     """What ``add_inference_flags`` asked for, applied to a loaded policy (before it runs)."""
     if args.compile and args.head_weights == "int8":
-        raise CliError("--compile and --head-weights int8 do not combine: the compiled step runs the fp32 weights")
+        raise CliError("--compile and --head-weights int8 do not combine: a compiled step cannot take the int8 "
+                       "weights (fbgemm's packed weight cannot be traced); use one or the other")
     policy.set_head_weights(args.head_weights)
     if args.compile:
         policy.compile_for_inference(args.device, args.precision)
