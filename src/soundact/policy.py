@@ -185,7 +185,8 @@ class SoundActPolicy(nn.Module):
         with AMX: the LeRobot-equivalent ResNet-18 (212 px, 2 frames) 1.37x faster in bf16 and 1.22x in fp32, the
         paper-size audio encoder 1.34x and 1.14x; the CPU profile's small encoders 1.0-1.1x; a ViT gains nothing,
         so it does not ask. Training keeps the default layout (the CPU profile's ResNets trained slower
-        channels-last). Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors."""
+        channels-last). Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors.
+        ``load_policy`` calls it only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
         changed = 0
         for encoder in (self.vision, self.audio):
             if encoder is None or not getattr(encoder, "channels_last_on_cpu", False):
@@ -214,3 +215,11 @@ class SoundActPolicy(nn.Module):
         if getattr(self.head, "is_compiled", False):
             log.info("denoising step compiled in %.1f s", seconds)
         return seconds
+
+
+def prepare_for_cpu_inference(policy: SoundActPolicy) -> None:
+    """What ``load_policy`` does to a policy that will run on this CPU: channels-last ResNet encoders where that was
+    measured faster, i.e. on AVX512 CPUs (a 2-core Xeon with AMX: 1.1-1.4x on those encoders). AVX2-only CPUs keep
+    the default layout until it is measured there; call ``policy.channels_last_encoders()`` to try it."""
+    if torch.backends.cpu.get_cpu_capability() == "AVX512":
+        policy.channels_last_encoders()

@@ -6,18 +6,13 @@ import torch
 from torch import nn
 
 from helpers import tiny_spec
-from soundact.benchmark.policy_bench import random_batch
+from soundact.benchmark.policy_bench import _fitted_policy, random_batch
 from soundact.checkpoint import load_policy, save_policy
-from soundact.policy import SoundActPolicy
 from soundact.specs import load_spec
 
 
-def _fitted(spec) -> SoundActPolicy:
-    torch.manual_seed(0)
-    policy = SoundActPolicy(spec)
-    o, a = spec.observation, spec.action
-    policy.normalizer.fit({"state": torch.randn(64, o.state_dim), "action": torch.randn(64, a.dim)})
-    return policy.eval()
+def _fitted(spec):
+    return _fitted_policy(spec).eval()
 
 
 def _conv_layouts(module: nn.Module) -> set[bool]:
@@ -25,7 +20,12 @@ def _conv_layouts(module: nn.Module) -> set[bool]:
             for m in module.modules() if isinstance(m, nn.Conv2d) and m.weight.shape[-1] > 1}
 
 
-def test_load_policy_on_cpu_gives_channels_last_resnets_and_the_same_actions(tmp_path):
+def _capability(monkeypatch, capability: str) -> None:
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+
+
+def test_load_policy_on_an_avx512_cpu_gives_channels_last_resnets_and_the_same_actions(tmp_path, monkeypatch):
+    _capability(monkeypatch, "AVX512")  # where it was measured faster; the layout test runs on any CI CPU
     spec = tiny_spec()  # ResNet vision and spectrogram audio encoders
     policy = _fitted(spec)
     assert _conv_layouts(policy.vision) == {False} and _conv_layouts(policy.audio) == {False}
@@ -52,3 +52,10 @@ def test_an_encoder_that_does_not_ask_keeps_its_layout():
     assert changed > 0  # the audio encoder's ResNet
     assert not type(policy.vision).channels_last_on_cpu
     assert all(m.weight.is_contiguous() for m in policy.vision.modules() if isinstance(m, nn.Conv2d))
+
+
+def test_an_avx2_cpu_keeps_the_default_layout_until_measured_there(tmp_path, monkeypatch):
+    _capability(monkeypatch, "AVX2")
+    spec = tiny_spec()
+    loaded = load_policy(save_policy(tmp_path / "model.safetensors", _fitted(spec)))
+    assert _conv_layouts(loaded.vision) == {False} and _conv_layouts(loaded.audio) == {False}

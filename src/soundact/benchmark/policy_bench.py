@@ -15,7 +15,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from ..heads.cpu_weights import weight_bytes
 from ..heads.diffusion_unet import DiffusionUnetHead
-from ..policy import SoundActPolicy
+from ..policy import SoundActPolicy, prepare_for_cpu_inference
 from ..precision import choose_precision
 from ..specs import PolicySpec
 from .floors import MachineFloors, median, timed
@@ -107,7 +107,7 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
 def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
                 head_weights: str = "auto", compiled: bool = False) -> list[PartTiming]:
     policy = _fitted_policy(spec).eval()
-    policy.channels_last_encoders()  # as load_policy lays a policy out for CPU inference
+    prepare_for_cpu_inference(policy)  # as load_policy prepares a policy for CPU inference
     policy.set_head_weights(head_weights)
     if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
         policy.compile_for_inference("cpu", precision)

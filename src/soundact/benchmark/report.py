@@ -74,12 +74,12 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
     median of the rounds' ratios with their range."""
     import copy
 
-    from ..policy import SoundActPolicy
+    from ..policy import SoundActPolicy, prepare_for_cpu_inference
     from .floors import timed
     from .policy_bench import _autocast, _fitted_policy, random_batch
 
     base = _fitted_policy(spec).eval()
-    base.channels_last_encoders()
+    prepare_for_cpu_inference(base)
     obs = random_batch(spec, 1)
     chosen = precisions_to_run(spec)
     variants: dict[str, tuple[SoundActPolicy, str, str]] = {p: (base, p, "auto") for p in chosen}

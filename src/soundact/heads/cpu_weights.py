@@ -101,11 +101,11 @@ def prepare_for_graph(module: nn.Module, kind: PackedKind | None) -> None:
 class _Packed:
     """A layer's packed weight copies, one per kind, each rebuilt when the weight changes."""
 
-    graph_kind: PackedKind | None = None  # (the class default: also what an unpickled layer starts with)
+    graph_kind: PackedKind | None = None  # what a compiled graph uses (see prepare_for_graph); a class default,
+    # so an unpickled layer has it too
 
     def __init__(self) -> None:
         self.copies: dict[str, tuple[tuple[int, int], Any]] = {}
-        self.graph_kind: PackedKind | None = None  # what a compiled graph uses (see prepare_for_graph)
 
     def get(self, kind: str, weight: torch.Tensor, build: Callable[[torch.Tensor], Any]) -> Any:
         if torch.compiler.is_compiling():
