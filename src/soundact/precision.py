@@ -51,6 +51,22 @@ def native_bf16(device: str | torch.device, features: dict[str, bool] | None = N
     return False, f"the CPU ({capability}) has no AMX or AVX512-BF16: bf16 would be emulated, ~10x slower than fp32"
 
 
+def native_int8_gemm(features: dict[str, bool] | None = None) -> tuple[bool, str]:
+    """(does this CPU run oneDNN's int8 GEMM on int8 hardware, why): AMX-INT8 or AVX512-VNNI, and a torch with
+    oneDNN's quantized linear. ``features`` overrides the CPU flags (tests fake them). The compiled denoising step
+    uses it for int8 weights (:mod:`soundact.heads.cpu_weights`); elsewhere int8 goes through fbgemm."""
+    feats = cpu_features() if features is None else features
+    native = [f for f in ("amx_int8", "avx512_vnni") if feats.get(f)]
+    if not native:
+        capability = torch.backends.cpu.get_cpu_capability()
+        return False, f"the CPU ({capability}) has no AMX-INT8 or AVX512-VNNI"
+    try:
+        torch.ops.onednn.qlinear_pointwise.tensor  # noqa: B018 - present in x86 builds of torch >= 2.2
+    except (AttributeError, RuntimeError):
+        return False, "this torch has no oneDNN quantized linear (onednn::qlinear_pointwise)"
+    return True, f"the CPU has int8 GEMM instructions ({', '.join(native)})"
+
+
 @dataclass(frozen=True)
 class PrecisionChoice:
     requested: str

@@ -177,16 +177,98 @@ def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monke
     torch.testing.assert_close(moved, _bf16_sample(head, cond), rtol=0, atol=2e-2)  # the eager step, new weight
 
 
-def test_int8_copies_are_never_used_by_a_compiled_step():
+def test_a_compiled_step_takes_int8_copies_only_where_the_cpu_has_int8_gemm(monkeypatch):
+    """fbgemm's packed int8 weight cannot be traced; oneDNN's int8 GEMM (AMX-INT8 / AVX512-VNNI) can run in a graph."""
+    from soundact.heads import cpu_weights, diffusion_unet
     from soundact.heads.cpu_weights import prepare_for_graph
 
     head = _head()
     head.cpu_weights = "int8"
-    assert head.packed_kind(torch.device("cpu")) == "int8"
+    assert head.packed_kind(torch.device("cpu")) == "int8"  # eagerly: fbgemm, on any CPU
     head._compiled_step = object()  # compiled (the step itself is not called here)
+    without = (False, "the CPU (AVX2) has no AMX-INT8 or AVX512-VNNI")
+    monkeypatch.setattr(diffusion_unet, "native_int8_gemm", lambda: without)
+    monkeypatch.setattr(cpu_weights, "_native", lambda kind: (kind == "bf16", without[1]))
     assert head.packed_kind(torch.device("cpu")) is None
-    with pytest.raises(ValueError, match="only bf16 weight copies run inside a compiled graph"):
+    with pytest.raises(ValueError, match="cannot run inside a compiled graph here: .*AVX2"):
         prepare_for_graph(head.unet, "int8")
+    monkeypatch.setattr(diffusion_unet, "native_int8_gemm", lambda: (True, "faked"))
+    assert head.packed_kind(torch.device("cpu")) == "int8"
+    with pytest.raises(ValueError, match="bf16, int8 or none"):
+        prepare_for_graph(head.unet, "fp16")  # type: ignore[arg-type]
+
+
+def test_in_an_int8_graph_the_large_layers_take_int8_and_the_small_ones_bf16(monkeypatch):
+    from soundact.heads import cpu_weights
+    from soundact.heads.cpu_weights import graph_kind_of, prepare_for_graph, weight_bytes
+
+    head = _head()
+    layers = _packable_layers(head)
+    line = sorted(m.weight.numel() for m in layers)[len(layers) // 2]
+    monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", line)
+    large = [m for m in layers if m.weight.numel() >= line]
+    small = [m for m in layers if m.weight.numel() < line]
+    assert large and small
+    for native_bf16 in (True, False):
+        monkeypatch.setattr(cpu_weights, "_native", lambda kind, b=native_bf16: (kind == "int8" or b, "faked"))
+        prepare_for_graph(head.unet, "int8")
+        assert all(m._packed.graph_kind == "int8" for m in large)
+        assert all(m._packed.graph_kind == ("bf16" if native_bf16 else None) for m in small)
+        assert [graph_kind_of(m, "int8") for m in layers] == [m._packed.graph_kind for m in layers]
+        rows, scale = large[0]._packed.copies["int8_graph"][1]
+        assert rows.dtype == torch.int8 and rows.shape == (large[0].weight.shape[0], large[0].weight[0].numel())
+        assert scale.shape == (rows.shape[0],)
+        fp32 = sum(p.numel() * 4 for p in head.parameters())
+        saved = sum(m.weight.numel() * 3 for m in large) + sum(m.weight.numel() * 2 for m in small if native_bf16)
+        assert weight_bytes(head, "int8", in_graph=True) == fp32 - saved
+
+
+def _native_int8() -> bool:
+    from soundact.precision import native_int8_gemm
+
+    return native_int8_gemm()[0]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler (the fallback is tested above)")
+@pytest.mark.skipif(not _native_int8(), reason="oneDNN's int8 GEMM needs AMX-INT8 or AVX512-VNNI (faked above)")
+def test_the_compiled_step_runs_on_the_int8_copies_and_sees_weight_changes(monkeypatch):
+    """Stated tolerances (actions in [-1, 1]): compiled int8 against the fp32 loop 0.05, against eager int8 (fbgemm,
+    other activation rounding) 0.05."""
+    from soundact.heads import cpu_weights
+
+    head = _head()
+    layers = _packable_layers(head)
+    line = sorted(m.weight.numel() for m in layers)[len(layers) // 2]
+    monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", line)  # half the layers int8, the rest bf16 in the graph
+    cond = torch.randn(1, 5)
+    fp32 = head.sample(cond, _gen(0))
+    head.cpu_weights = "int8"
+    eager = head.sample(cond, _gen(0))
+    head.compile_denoiser()
+    compiled = head.sample(cond, _gen(0))
+    assert head.is_compiled, "compilation fell back to eager on a machine that has a C++ compiler"
+    large = [m for m in layers if m._packed.graph_kind == "int8"]
+    assert large and len(large) < len(layers)
+    assert (compiled - fp32).abs().max().item() < 0.05
+    assert (compiled - eager).abs().max().item() < 0.05
+    assert (compiled - fp32).abs().max().item() > 0  # it did run on the rounded weights
+
+    # the graph reads the int8 copies (and oneDNN repacks a copy that changed in place)
+    rows, _ = large[0]._packed.copies["int8_graph"][1]
+    saved = rows.clone()
+    rows.zero_()
+    assert (head.sample(cond, _gen(0)) - compiled).abs().max().item() > 1e-3
+    rows.copy_(saved)
+    torch.testing.assert_close(head.sample(cond, _gen(0)), compiled)
+    # a changed weight is requantised in place before the next chunk and reaches the graph
+    with torch.no_grad():
+        large[0].weight.mul_(1.5)
+    moved = head.sample(cond, _gen(0))
+    assert large[0]._packed.copies["int8_graph"][1][0] is rows
+    assert (moved - compiled).abs().max().item() > 1e-3
+    head._compiled_step = None
+    assert (moved - head.sample(cond, _gen(0))).abs().max().item() < 0.05  # eager int8 with the new weight
 
 
 def test_inside_a_graph_every_layer_takes_its_bf16_copy():

@@ -73,6 +73,46 @@ def test_transposed_conv_matches_the_fp32_layer(pack_everything, batch, kind):
     assert _rel(out, reference(x)) < LAYER_TOL[kind]
 
 
+def _native_int8() -> bool:
+    from soundact.precision import native_int8_gemm
+
+    return native_int8_gemm()[0]
+
+
+@pytest.mark.skipif(not _native_int8(), reason="oneDNN's int8 GEMM needs AMX-INT8 or AVX512-VNNI")
+@pytest.mark.parametrize("batch", [1, 2])
+@torch.no_grad()
+def test_the_graph_int8_path_matches_the_fp32_layers(batch):
+    """What a compiled step runs for int8 (oneDNN, activations quantised in the graph), called eagerly here."""
+    torch.manual_seed(0)
+    for kwargs in (dict(in_channels=24, out_channels=40, kernel_size=5, padding=2),
+                   dict(in_channels=24, out_channels=24, kernel_size=3, stride=2, padding=1),
+                   dict(in_channels=24, out_channels=16, kernel_size=1)):
+        layer = PackableConv1d(**kwargs)
+        x = torch.randn(batch, 24, 16)
+        assert _rel(layer._int8_graph_forward(x), layer._conv_forward(x, layer.weight, layer.bias)) < LAYER_TOL["int8"]
+    up = PackableConvTranspose1d(32, 24, 4, stride=2, padding=1)
+    x = torch.randn(batch, 32, 8)
+    out = up._fold(up._int8_graph_cols(x), 8)
+    assert out.shape == (batch, 24, 16)
+    assert _rel(out, nn.functional.conv_transpose1d(x, up.weight, up.bias, stride=2, padding=1)) < LAYER_TOL["int8"]
+
+
+@pytest.mark.skipif(not _native_int8(), reason="oneDNN's int8 GEMM needs AMX-INT8 or AVX512-VNNI")
+@torch.no_grad()
+def test_onednn_int8_mm_repacks_a_weight_changed_in_place():
+    from soundact.heads.cpu_weights import _int8_rows, _quantize_activations, onednn_int8_mm
+
+    torch.manual_seed(0)
+    x, w = torch.randn(16, 64), torch.randn(32, 64)
+    rows, scale = _int8_rows(w)
+    q, s = _quantize_activations(x)
+    assert q.dtype == torch.uint8 and s.ndim == 0
+    assert _rel(onednn_int8_mm(q, s, rows, scale), x @ w.T) < LAYER_TOL["int8"]
+    rows.neg_()  # in place: a new version of the same tensor
+    assert _rel(onednn_int8_mm(q, s, rows, scale), -(x @ w.T)) < LAYER_TOL["int8"]
+
+
 def test_plain_conv_outside_the_switch_with_autograd_or_small_weights():
     torch.manual_seed(0)
     layer = PackableConv1d(8, 8, 3, padding=1)

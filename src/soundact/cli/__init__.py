@@ -37,14 +37,19 @@ def add_inference_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--head-weights", choices=["auto", "fp32", "int8"], default="auto",
                    help="the diffusion head's large convolutions on a CPU: auto (bf16 copies where the precision "
                         "is bf16 and the CPU has native bf16, else fp32), fp32, or int8 copies (a quarter of the "
-                        "bytes, on any CPU; coarser, so check success before relying on it)")
+                        "bytes, on any CPU; coarser, so check success before relying on it; with --compile only "
+                        "on CPUs with AMX-INT8 or AVX512-VNNI)")
 
 
 def apply_inference_flags(policy, args: argparse.Namespace) -> None:
     """What ``add_inference_flags`` asked for, applied to a loaded policy (before it runs)."""
-    if args.compile and args.head_weights == "int8":
-        raise CliError("--compile and --head-weights int8 do not combine: a compiled step cannot take the int8 "
-                       "weights (fbgemm's packed weight cannot be traced); use one or the other")
+    if args.compile and args.head_weights == "int8" and str(args.device or "cpu").startswith("cpu"):
+        from ..precision import native_int8_gemm
+
+        ok, why = native_int8_gemm()
+        if not ok:
+            raise CliError(f"--compile and --head-weights int8 do not combine on this CPU: {why}, so int8 runs on "
+                           "fbgemm, whose packed weight a compiled step cannot take; use one or the other")
     policy.set_head_weights(args.head_weights)
     if args.compile:
         policy.compile_for_inference(args.device, args.precision)

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
-from ..precision import native_bf16
+from ..precision import native_bf16, native_int8_gemm
 from .base import ActionHead
 from .cpu_weights import PackedKind, packed_weights, prepare_for_graph
 from .params import DiffusionUnetParams
@@ -135,13 +135,15 @@ class DiffusionUnetHead(ActionHead):
         ``cpu_weights = "auto"`` (the default): bf16 copies where the caller asked for bf16 (CPU autocast in bf16)
         and the CPU runs bf16 natively (an emulating CPU would be ~100x slower); ``"int8"``: int8 copies on any
         CPU (opt-in: coarser rounding); ``"fp32"``: none. Off the CPU, never. A compiled step takes the bf16
-        copies too (as inputs of its graph), but not int8 ones, which cannot be traced. Everything else in the loop
-        (GroupNorm, Mish, FiLM, the small layers, the scheduler) stays fp32.
+        copies too (as inputs of its graph), and int8 ones where the CPU has int8 GEMM instructions (oneDNN's
+        int8 GEMM; fbgemm's packed weights, which other CPUs use, cannot be traced: there a compiled step runs
+        fp32). Everything else in the loop (GroupNorm, Mish, FiLM, the small layers, the scheduler) stays fp32,
+        except that inside a graph the small layers take bf16 copies where the CPU runs bf16 natively.
         """
         if device.type != "cpu" or self.cpu_weights == "fp32":
             return None
         if self.cpu_weights == "int8":
-            return "int8" if self._compiled_step is None else None
+            return "int8" if self._compiled_step is None or native_int8_gemm()[0] else None
         bf16 = self._fp32_on_cpu(device) and torch.get_autocast_dtype("cpu") == torch.bfloat16
         return "bf16" if bf16 and _cpu_has_native_bf16() else None
 
