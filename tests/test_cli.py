@@ -60,10 +60,23 @@ def _tiny_checkpoint(tmp_path):
     return path
 
 
-def test_head_weights_and_compile_do_not_combine(tmp_path, capsys):
+def test_head_weights_int8_and_compile_combine_only_with_int8_gemm(tmp_path, capsys, monkeypatch):
+    import argparse
+
+    from soundact import precision
+    from soundact.checkpoint import load_policy
+    from soundact.cli import apply_inference_flags
+
+    monkeypatch.setattr(precision, "native_int8_gemm", lambda: (False, "the CPU (AVX2) has no AMX-INT8 or AVX512-VNNI"))
     code = main(["eval", str(_tiny_checkpoint(tmp_path)), "--head-weights", "int8", "--compile", "--episodes", "1"])
     err = capsys.readouterr().err
-    assert code == 2 and "--compile and --head-weights int8" in err and "Traceback" not in err
+    assert code == 2 and "--compile and --head-weights int8" in err and "AVX2" in err and "Traceback" not in err
+    monkeypatch.setattr(precision, "native_int8_gemm", lambda: (True, "faked"))
+    policy = load_policy(_tiny_checkpoint(tmp_path))
+    compiled: list[str] = []
+    monkeypatch.setattr(type(policy), "compile_for_inference", lambda self, device, prec=None: compiled.append(device))
+    apply_inference_flags(policy, argparse.Namespace(compile=True, head_weights="int8", device="cpu", precision="auto"))
+    assert compiled == ["cpu"] and policy.head.cpu_weights == "int8"
 
 
 def test_head_weights_flag_reaches_the_head(tmp_path):

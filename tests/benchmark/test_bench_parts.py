@@ -77,6 +77,12 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
     assert calls == [("cpu", "fp32")]
     assert timing.precision == "fp32, compiled head" and not timing.train_batch
     assert {p.part for p in timing.parts} >= {"vision", "audio", "fusion", "chunk"}
+    weights: list[str] = []
+    monkeypatch.setattr(SoundActPolicy, "set_head_weights", lambda self, kind: weights.append(kind))
+    timing = policy_bench.bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=1,
+                                     head_weights="int8", compiled=True)
+    assert weights == ["int8"] and calls[-1] == ("cpu", "fp32")  # int8 asked for before compiling
+    assert timing.precision == "fp32, compiled int8 head"
 
 
 def test_the_interleaved_rounds_give_the_median_ratio_and_its_range():

@@ -187,9 +187,10 @@ def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train
                repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto",
                compiled: bool = False) -> SpecTiming:
     """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``
+    (both: ``<precision>, compiled int8 head``)
     (both are about the chunk; ask for no training with them, it would be the same)."""
-    label = precision if head_weights == "auto" else f"{precision}, {head_weights} head"
-    label += ", compiled head" if compiled else ""
+    weights = "" if head_weights == "auto" else f"{head_weights} "
+    label = f"{precision}, compiled {weights}head" if compiled else f"{precision}, {weights}head" if weights else precision
     out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled),
                      compute_precision=precision)
     if train_batch:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from ..precision import native_int8_gemm
 from ..specs import PolicySpec, load_spec, resolve_spec
 from .floors import MachineFloors, measure_floors, median
 from .policy_bench import SpecTiming, bench_spec, precisions_to_run
@@ -87,6 +88,11 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
     compiled = copy.deepcopy(base)
     compiled.compile_for_inference("cpu", chosen[0])
     variants[f"{chosen[0]}, compiled head"] = (compiled, chosen[0], "auto")
+    if native_int8_gemm()[0]:  # int8 copies inside the graph need oneDNN's int8 GEMM
+        compiled8 = copy.deepcopy(base)
+        compiled8.set_head_weights("int8")
+        compiled8.compile_for_inference("cpu", chosen[0])
+        variants[f"{chosen[0]}, compiled int8 head"] = (compiled8, chosen[0], "int8")
     config = lerobot_config(spec, repeats, train_batch=0)
     out = Interleaved({label: [] for label in variants}, [])
     for r in range(rounds):
@@ -156,8 +162,9 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "",
         "Floor = max(FLOPs / the GEMM rate of the precision used, weight bytes / read bandwidth); the head reads its "
         "UNet weights once per denoising step (its FiLM projections once per chunk; in bf16 rows on a native-bf16 CPU its "
-        "large convolutions read their bf16 copies, 2 bytes a weight; in int8-head rows their int8 copies, 1 byte). "
-        "Ratio = measured / floor.",
+        "large convolutions read their bf16 copies, 2 bytes a weight; in int8-head rows their int8 copies, 1 byte; in "
+        "compiled rows every layer reads its copy, and in compiled-int8 rows the layers under the packing line read "
+        "bf16 copies). Ratio = measured / floor.",
         "",
         "| spec | precision | part | ms | GFLOP | weights read (MB) | floor ms | x floor |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
@@ -258,6 +265,10 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             log(f"{spec.name} ({chosen}, compiled head): compiling, then chunk parts ...")
             timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
                                       compiled=True))
+            if native_int8_gemm()[0]:  # int8 copies in the graph: only on CPUs with int8 GEMM instructions
+                log(f"{spec.name} ({chosen}, compiled int8 head): compiling, then chunk parts ...")
+                timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
+                                          head_weights="int8", compiled=True))
     log("simulator ...")
     sims = sim_speed(60 if quick else 150)
     log("the machine's floors again ...")
