@@ -1,8 +1,10 @@
 """The CPU profile's training step before and after its two speed changes, side by side.
 
-Three variants train the CPU-profile policy on the same random batch: timm's 64-wide ResNet stems with the
+Four variants train the CPU-profile policy on the same random batch: timm's 64-wide ResNet stems with the
 per-tensor optimizer, EMA and clip loops (the step before 2026-12-15); the same stems with the fused/foreach
-kernels; and the profile as it ships (16-wide stems, fused kernels). Built in one process and timed in
+kernels; 16-wide stems with the fused kernels and the spectrogram's magnitude as a complex ``abs`` (the step
+before the next change); and the profile as it ships (the magnitude as ``hypot`` of the real and imaginary
+parts, the same values). Built in one process and timed in
 interleaved rounds (so drift hits all alike), at the precision ``auto`` picks here and in fp32. Prints a markdown
 table and writes it to --out.
 
@@ -12,6 +14,7 @@ table and writes it to --out.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
 from pathlib import Path
@@ -21,6 +24,7 @@ from diffusers.training_utils import EMAModel
 
 from soundact.benchmark.floors import cpu_label
 from soundact.benchmark.policy_bench import _autocast, _fitted_policy, precisions_to_run, random_batch
+from soundact.encoders.audio import stft_magnitude
 from soundact.specs import load_spec
 from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
 
@@ -52,6 +56,18 @@ def make_step(spec, precision: str, fast: bool):
     return step
 
 
+@contextlib.contextmanager
+def _complex_abs(on: bool):
+    """The spectrogram's magnitude as ``z.abs()`` (before 2026-12-15, second change) while ``on``."""
+    saved = stft_magnitude.magnitude
+    if on:
+        stft_magnitude.magnitude = lambda z: z.abs()
+    try:
+        yield
+    finally:
+        stft_magnitude.magnitude = saved
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=12)
@@ -64,21 +80,24 @@ def main() -> None:
              f"{torch.__version__}, {torch.get_num_threads()} threads: `{spec.name}` at batch {spec.training.batch_size}, "
              f"medians of {a.rounds} interleaved rounds after 2 warm-up steps each.\n",
              "| precision | 64-wide stems, per-tensor loops (s / step) | 64-wide stems, fused kernels | 16-wide stems, "
-             "fused kernels (as shipped) | speed-up, fused | speed-up, both |",
-             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+             "fused kernels, complex abs | as shipped (hypot) | speed-up, fused | speed-up, hypot | speed-up, all |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for precision in precisions_to_run(spec):
         steps = {"loops": make_step(wide, precision, False), "fused": make_step(wide, precision, True),
-                 "shipped": make_step(spec, precision, True)}
+                 "abs": make_step(spec, precision, True), "shipped": make_step(spec, precision, True)}
         times: dict[str, list[float]] = {k: [] for k in steps}
-        for f in steps.values():
-            f(), f()
+        for k, f in steps.items():
+            with _complex_abs(k == "abs"):
+                f(), f()
         for _ in range(a.rounds):
             for k, f in steps.items():
-                t0 = time.perf_counter()
-                f()
-                times[k].append(time.perf_counter() - t0)
-        slow, fast, now = (statistics.median(times[k]) for k in ("loops", "fused", "shipped"))
-        lines.append(f"| {precision} | {slow:.3f} | {fast:.3f} | {now:.3f} | {slow / fast:.2f}x | {slow / now:.2f}x |")
+                with _complex_abs(k == "abs"):
+                    t0 = time.perf_counter()
+                    f()
+                    times[k].append(time.perf_counter() - t0)
+        slow, fast, before, now = (statistics.median(times[k]) for k in ("loops", "fused", "abs", "shipped"))
+        lines.append(f"| {precision} | {slow:.3f} | {fast:.3f} | {before:.3f} | {now:.3f} | {slow / fast:.2f}x | "
+                     f"{before / now:.3f}x | {slow / now:.2f}x |")
         print(lines[-1], flush=True)
     Path(a.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")

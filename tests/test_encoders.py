@@ -48,6 +48,20 @@ def test_the_papers_stft_gives_257_bins_by_201_frames():
     assert enc.spectrogram(torch.randn(1, 2, 32000)).shape == (1, 2, 257, 201)
 
 
+def test_the_magnitude_is_the_complex_abs_of_torchaudios_spectrogram():
+    import torchaudio
+
+    audio = torch.randn(3, 2, 8000)
+    audio[0, 1] = 0.0  # silence: a zero magnitude, no NaN
+    enc = audio_encoder("stft_magnitude", stft={"compression": "none"})
+    p = StftParams()
+    want = torchaudio.transforms.Spectrogram(n_fft=p.n_fft, win_length=p.win_length, hop_length=p.hop_length,
+                                             power=None)(audio).abs()
+    got = enc.spectrogram(audio)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert (got[0, 1] == 0).all()
+
+
 def test_log_mel_shape_and_finite_on_silence():
     enc = audio_encoder("log_mel", num_samples=8000, mel={"n_mels": 32})
     spec = enc.spectrogram(torch.zeros(3, 2, 8000))

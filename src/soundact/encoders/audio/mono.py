@@ -10,7 +10,7 @@ from torch import nn
 
 from .params import MonoParams
 from .spectrogram_encoder import SpectrogramEncoder
-from .stft import ComplexStft, StftParams, compress
+from .stft import ComplexStft, StftParams, compress, magnitude
 
 
 class _MonoMagnitude(nn.Module):
@@ -25,7 +25,7 @@ class _MonoMagnitude(nn.Module):
             x = audio.mean(dim=1, keepdim=True)
         else:
             x = audio[:, :1] if self.source == "left" else audio[:, 1:2]
-        return compress(self.stft(x).abs(), self.compression)
+        return compress(magnitude(self.stft(x)), self.compression)
 
 
 class MonoEncoder(SpectrogramEncoder):

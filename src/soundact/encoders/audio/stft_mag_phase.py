@@ -13,7 +13,7 @@ from torch import nn
 
 from .params import StftMagPhaseParams
 from .spectrogram_encoder import SpectrogramEncoder
-from .stft import ComplexStft, StftParams, compress
+from .stft import ComplexStft, StftParams, compress, magnitude
 
 
 class _MagPhase(nn.Module):
@@ -24,7 +24,7 @@ class _MagPhase(nn.Module):
 
     def forward(self, audio):
         z = self.stft(audio)
-        return torch.cat([compress(z.abs(), self.compression), z.angle() / math.pi], dim=1)
+        return torch.cat([compress(magnitude(z), self.compression), z.angle() / math.pi], dim=1)
 
 
 class StftMagPhaseEncoder(SpectrogramEncoder):

@@ -10,7 +10,7 @@ from torch import nn
 
 from .params import StftMagnitudeParams
 from .spectrogram_encoder import SpectrogramEncoder
-from .stft import ComplexStft, StftParams, compress
+from .stft import ComplexStft, StftParams, compress, magnitude
 
 
 class _Magnitude(nn.Module):
@@ -20,7 +20,7 @@ class _Magnitude(nn.Module):
         self.compression = p.compression
 
     def forward(self, audio):
-        return compress(self.stft(audio).abs(), self.compression)
+        return compress(magnitude(self.stft(audio)), self.compression)
 
 
 class StftMagnitudeEncoder(SpectrogramEncoder):
