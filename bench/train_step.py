@@ -4,7 +4,7 @@ Four variants train the CPU-profile policy on the same random batch: timm's 64-w
 per-tensor optimizer, EMA and clip loops (the step before 2026-12-15); the same stems with the fused/foreach
 kernels; 16-wide stems with the fused kernels and the spectrogram's magnitude as a complex ``abs`` (the step
 before the next change); and the profile as it ships (the magnitude as ``hypot`` of the real and imaginary
-parts, the same values). Built in one process and timed in
+parts, the same values; timed on the same policy as the shipped one). Built in one process and timed in
 interleaved rounds (so drift hits all alike), at the precision ``auto`` picks here and in fp32. Prints a markdown
 table and writes it to --out.
 
@@ -83,8 +83,10 @@ def main() -> None:
              "fused kernels, complex abs | as shipped (hypot) | speed-up, fused | speed-up, hypot | speed-up, all |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for precision in precisions_to_run(spec):
+        shipped = make_step(spec, precision, True)
+        # the magnitude's two forms on the same policy, so only the magnitude differs between them
         steps = {"loops": make_step(wide, precision, False), "fused": make_step(wide, precision, True),
-                 "abs": make_step(spec, precision, True), "shipped": make_step(spec, precision, True)}
+                 "abs": shipped, "shipped": shipped}
         times: dict[str, list[float]] = {k: [] for k in steps}
         for k, f in steps.items():
             with _complex_abs(k == "abs"):
