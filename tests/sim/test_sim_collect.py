@@ -62,6 +62,41 @@ def test_resume_with_other_options_is_refused(tmp_path):
         collect(tmp_path / "ds", 2, image_size=48, seed=0, progress=False)
 
 
+def test_sides_alternate_by_default_or_come_from_the_seed(tmp_path):
+    from soundact.sim.scenarios import sample_scenario
+
+    # seeds 4..7 draw right, right, left, right at random: the default balances them anyway
+    seeds = range(4, 8)
+    drawn = [sample_scenario("in_distribution", s).clock_side for s in seeds]
+    assert drawn.count("left") != 2, "pick seeds whose random sides are unbalanced"
+    balanced = EpisodeStore.open(collect(tmp_path / "a", 4, image_size=SIZE, seed=4, progress=False).path)
+    assert [balanced.episode_info(i)["clock_side"] for i in range(4)] == ["left", "right", "left", "right"]
+    assert balanced.meta["sim"]["sides"] == "alternate"
+    rnd = EpisodeStore.open(collect(tmp_path / "r", 4, image_size=SIZE, seed=4, progress=False, sides="random").path)
+    assert [rnd.episode_info(i)["clock_side"] for i in range(4)] == drawn
+    with pytest.raises(CollectError, match="sides='random', this run asks for 'alternate'"):
+        collect(tmp_path / "r", 5, image_size=SIZE, seed=4, progress=False)  # resumed with the other mode
+    with pytest.raises(CollectError, match="sides must be one of alternate, random"):
+        collect(tmp_path / "x", 1, image_size=SIZE, progress=False, sides="left")
+
+
+def test_a_store_written_before_the_sides_option_resumes_as_random(tmp_path):
+    import json
+
+    import zarr
+
+    collect(tmp_path / "old", 1, image_size=SIZE, seed=4, progress=False, sides="random")
+    root = zarr.open(str(tmp_path / "old"), mode="r+")
+    meta = root.attrs["meta"]
+    meta = json.loads(meta) if isinstance(meta, str) else dict(meta)
+    del meta["sim"]["sides"]  # as the older collector wrote it
+    root.attrs["meta"] = meta if not isinstance(root.attrs["meta"], str) else json.dumps(meta)
+    assert "sides" not in EpisodeStore.open(tmp_path / "old").meta["sim"]
+    assert collect(tmp_path / "old", 2, image_size=SIZE, seed=4, progress=False, sides="random").num_episodes == 2
+    with pytest.raises(CollectError, match="sides='random'"):
+        collect(tmp_path / "old", 3, image_size=SIZE, seed=4, progress=False)
+
+
 def test_cli_collect_and_its_errors(tmp_path, capsys):
     assert main(["sim", "collect", "--out", str(tmp_path / "c"), "--episodes", "1", "--image-size", str(SIZE), "--no-progress"]) == 0
     assert "1 episodes" in capsys.readouterr().out

@@ -17,7 +17,7 @@ def _collect(args) -> int:
     try:
         store = collect(
             args.out, args.episodes, image_size=args.image_size, seed=args.seed, setting=args.setting,
-            env_kwargs=env_kwargs, progress=not args.no_progress,
+            env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides,
         )
     except (CollectError, DatasetError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -67,6 +67,9 @@ def add_parser(sub) -> None:
     c.add_argument("--seed", type=int, default=0, help="episode i comes from seed SEED + i (default 0)")
     c.add_argument("--setting", choices=SETTINGS, default="in_distribution", help="scenario distribution")
     c.add_argument("--distractor-dir", help="a folder of WAV files (ESC-50 layout or plain) for distractor sounds")
+    c.add_argument("--sides", choices=["alternate", "random"], default="alternate",
+                   help="where the clock is: alternate (left, right, left, ...: balanced demonstrations; default) "
+                        "or random (each seed draws its side, as datasets written before this option did)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 

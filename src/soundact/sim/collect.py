@@ -2,7 +2,10 @@
 
 Episode ``i`` always comes from seed ``seed + i`` (scenario, sound, noise and the expert's style), so a rerun with
 the same output folder continues at the store's episode count and yields exactly what an uninterrupted run would
-have: nothing duplicated, nothing lost. An episode is appended only once complete; the store's own commit protocol
+have: nothing duplicated, nothing lost. With ``sides="alternate"`` (the default) episode ``i``'s clock is on the
+left for even ``i`` and on the right for odd ones, so the demonstrations are balanced; ``"random"`` lets each
+seed draw its side, as stores written before 2026-12-15 (third session) did, which left the demo's 80 episodes at
+36 left and 44 right and its policy leaning right when it had not yet heard the clock (docs/results.md). An episode is appended only once complete; the store's own commit protocol
 keeps the earlier episodes readable if the process dies mid-append.
 """
 
@@ -19,18 +22,19 @@ from ..errors import SoundactError
 from . import scene
 from .env import ACTION_NAMES, BLOCK, CONTROL_RATE, STATE_NAMES, RingOffEnv
 from .expert import ScriptedExpert, run_episode
-from .scenarios import SETTINGS, sample_scenario
+from .scenarios import SETTINGS, SIDES, sample_scenario
 from .sounds import FS
 
 FORMAT_KEY = "sim"
 MAX_ATTEMPTS = 3  # expert retries (new style, same scenario) before an episode is kept as a failure
+SIDE_MODES = ("alternate", "random")
 
 
 class CollectError(SoundactError, ValueError):
     """The output folder cannot be used for this collection; the message says why."""
 
 
-def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict) -> dict:
+def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sides: str = "alternate") -> dict:
     env_kwargs = json.loads(json.dumps(env_kwargs))  # as it will read back from the store (tuples become lists)
     return {
         "control_rate": CONTROL_RATE,
@@ -43,7 +47,8 @@ def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict) -> 
         "mic_layout_frame": "camera (x right, y up, z backwards), metres from the camera; channel 0 = left",
         "units": {"state": "m (x, y, z world) and 0/1 press", "action": "m per step (relative translation)", "audio": "full scale = 1"},
         "source": "sim",
-        FORMAT_KEY: {"task": "ring-off", "setting": setting, "seed": int(seed), "env": dict(env_kwargs), "expert": "ScriptedExpert"},
+        FORMAT_KEY: {"task": "ring-off", "setting": setting, "seed": int(seed), "env": dict(env_kwargs), "expert": "ScriptedExpert",
+                     "sides": sides},
     }
 
 
@@ -51,7 +56,8 @@ def _check_compatible(path: Path, meta: dict, want: dict) -> None:
     have = meta.get(FORMAT_KEY)
     if not isinstance(have, dict):
         raise CollectError(f"{path}: holds a dataset that was not written by 'soundact sim collect'; choose another --out")
-    for key in ("setting", "seed", "env"):
+    have = {"sides": "random", **have}  # stores from before the option drew every side at random
+    for key in ("setting", "seed", "env", "sides"):
         if have.get(key) != want[FORMAT_KEY][key]:
             raise CollectError(
                 f"{path}: was collected with {key}={have.get(key)!r}, this run asks for {want[FORMAT_KEY][key]!r}; "
@@ -64,9 +70,11 @@ def _check_compatible(path: Path, meta: dict, want: dict) -> None:
         )
 
 
-def record_episode(env: RingOffEnv, expert: ScriptedExpert, seed: int, setting: str) -> tuple[dict, dict]:
-    """One expert episode from seed ``seed`` as store arrays, plus its info. Retries with a new style on failure."""
-    scenario = sample_scenario(setting, seed)
+def record_episode(env: RingOffEnv, expert: ScriptedExpert, seed: int, setting: str,
+                   side: str | None = None) -> tuple[dict, dict]:
+    """One expert episode from seed ``seed`` (the clock on ``side``, or where the seed puts it) as store arrays,
+    plus its info. Retries with a new style on failure."""
+    scenario = sample_scenario(setting, seed, side=side)
     for attempt in range(MAX_ATTEMPTS):
         info, steps, _ = run_episode(
             env, expert, seed=seed, options={"scenario": scenario}, expert_seed=seed * MAX_ATTEMPTS + attempt, record=True
@@ -109,8 +117,10 @@ def collect(
     env_kwargs: dict | None = None,
     progress: bool = True,
     after_episode: Callable[[int], None] | None = None,
+    sides: str = "alternate",
 ):
-    """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store."""
+    """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store. ``sides``: ``alternate``
+    (left, right, left, ...: balanced) or ``random`` (each seed draws its side)."""
     from ..data.store import EpisodeStore
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -119,9 +129,11 @@ def collect(
         raise CollectError(f"seed must be a non-negative int, got {seed!r}")
     if setting not in SETTINGS:
         raise CollectError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+    if sides not in SIDE_MODES:
+        raise CollectError(f"sides must be one of {', '.join(SIDE_MODES)}, got {sides!r}")
     env_kwargs = dict(env_kwargs or {})
     out = Path(out)
-    meta = dataset_meta(image_size, seed, setting, env_kwargs)
+    meta = dataset_meta(image_size, seed, setting, env_kwargs, sides)
     # build the env first: bad options fail before anything is written
     env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
     if out.exists():
@@ -145,7 +157,8 @@ def collect(
         bar = tqdm(total=episodes, initial=start, unit="episode", desc=f"collect {out.name}")
     try:
         for i in range(start, episodes):
-            arrays, info = record_episode(env, expert, seed + i, setting)
+            side = SIDES[i % 2] if sides == "alternate" else None
+            arrays, info = record_episode(env, expert, seed + i, setting, side)
             store.append_episode(**arrays, info=info)
             if bar is not None:
                 bar.update(1)
