@@ -4,9 +4,9 @@ Episode ``i`` always comes from seed ``seed + i`` (scenario, sound, noise and th
 the same output folder continues at the store's episode count and yields exactly what an uninterrupted run would
 have: nothing duplicated, nothing lost. With ``sides="alternate"`` (the default) episode ``i``'s clock is on the
 left for even ``i`` and on the right for odd ones, so the demonstrations are balanced; ``"random"`` lets each
-seed draw its side, as stores written before 2026-12-15 (third session) did, which left the demo's 80 episodes at
-36 left and 44 right and its policy leaning right when it had not yet heard the clock (docs/results.md). An episode is appended only once complete; the store's own commit protocol
-keeps the earlier episodes readable if the process dies mid-append.
+seed draw its side, as stores written before the option did: that left the demo's 80 episodes at 36 left and 44
+right, and its policy leaning right before it had heard the clock (docs/results.md). An episode is appended only
+once complete; the store's own commit protocol keeps the earlier episodes readable if the process dies mid-append.
 """
 
 from __future__ import annotations
