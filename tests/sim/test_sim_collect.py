@@ -74,7 +74,7 @@ def test_sides_alternate_by_default_or_come_from_the_seed(tmp_path):
     assert balanced.meta["sim"]["sides"] == "alternate"
     rnd = EpisodeStore.open(collect(tmp_path / "r", 4, image_size=SIZE, seed=4, progress=False, sides="random").path)
     assert [rnd.episode_info(i)["clock_side"] for i in range(4)] == drawn
-    with pytest.raises(CollectError, match="sides='random', this run asks for 'alternate'"):
+    with pytest.raises(CollectError, match="sides='random', this run asks for 'alternate'.*--sides random"):
         collect(tmp_path / "r", 5, image_size=SIZE, seed=4, progress=False)  # resumed with the other mode
     with pytest.raises(CollectError, match="sides must be one of alternate, random"):
         collect(tmp_path / "x", 1, image_size=SIZE, progress=False, sides="left")

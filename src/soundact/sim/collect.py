@@ -59,9 +59,11 @@ def _check_compatible(path: Path, meta: dict, want: dict) -> None:
     have = {"sides": "random", **have}  # stores from before the option drew every side at random
     for key in ("setting", "seed", "env", "sides"):
         if have.get(key) != want[FORMAT_KEY][key]:
+            hint = " (`soundact sim collect --sides random` continues a dataset whose sides were drawn at random)" \
+                if key == "sides" else ""
             raise CollectError(
                 f"{path}: was collected with {key}={have.get(key)!r}, this run asks for {want[FORMAT_KEY][key]!r}; "
-                "resume with the same options or choose another --out"
+                f"resume with the same options or choose another --out{hint}"
             )
     if list(meta.get("image_size", [])) != want["image_size"]:
         raise CollectError(
