@@ -179,7 +179,7 @@ def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monke
 
 def test_a_compiled_step_takes_int8_copies_only_where_the_cpu_has_int8_gemm(monkeypatch):
     """fbgemm's packed int8 weight cannot be traced; oneDNN's int8 GEMM (AMX-INT8 / AVX512-VNNI) can run in a graph."""
-    from soundact.heads import cpu_weights, diffusion_unet
+    from soundact.heads import cpu_weights
     from soundact.heads.cpu_weights import prepare_for_graph
 
     head = _head()
@@ -187,12 +187,11 @@ def test_a_compiled_step_takes_int8_copies_only_where_the_cpu_has_int8_gemm(monk
     assert head.packed_kind(torch.device("cpu")) == "int8"  # eagerly: fbgemm, on any CPU
     head._compiled_step = object()  # compiled (the step itself is not called here)
     without = (False, "the CPU (AVX2) has no AMX-INT8 or AVX512-VNNI")
-    monkeypatch.setattr(diffusion_unet, "native_int8_gemm", lambda: without)
-    monkeypatch.setattr(cpu_weights, "_native", lambda kind: (kind == "bf16", without[1]))
+    monkeypatch.setattr(cpu_weights, "native_on_cpu", lambda kind: (kind == "bf16", without[1]))
     assert head.packed_kind(torch.device("cpu")) is None
     with pytest.raises(ValueError, match="cannot run inside a compiled graph here: .*AVX2"):
         prepare_for_graph(head.unet, "int8")
-    monkeypatch.setattr(diffusion_unet, "native_int8_gemm", lambda: (True, "faked"))
+    monkeypatch.setattr(cpu_weights, "native_on_cpu", lambda kind: (True, "faked"))
     assert head.packed_kind(torch.device("cpu")) == "int8"
     with pytest.raises(ValueError, match="bf16, int8 or none"):
         prepare_for_graph(head.unet, "fp16")  # type: ignore[arg-type]
@@ -210,7 +209,7 @@ def test_in_an_int8_graph_the_large_layers_take_int8_and_the_small_ones_bf16(mon
     small = [m for m in layers if m.weight.numel() < line]
     assert large and small
     for native_bf16 in (True, False):
-        monkeypatch.setattr(cpu_weights, "_native", lambda kind, b=native_bf16: (kind == "int8" or b, "faked"))
+        monkeypatch.setattr(cpu_weights, "native_on_cpu", lambda kind, b=native_bf16: (kind == "int8" or b, "faked"))
         prepare_for_graph(head.unet, "int8")
         assert all(m._packed.graph_kind == "int8" for m in large)
         assert all(m._packed.graph_kind == ("bf16" if native_bf16 else None) for m in small)

@@ -93,8 +93,9 @@ def _packed_kind(layer: PackableConv1d | PackableConvTranspose1d, x: torch.Tenso
 
 
 @functools.lru_cache(maxsize=2)
-def _native(kind: str) -> tuple[bool, str]:
-    """(does this CPU run ``kind`` natively, why), asked once per process."""
+def native_on_cpu(kind: str) -> tuple[bool, str]:
+    """(does this CPU run ``kind`` (bf16, or int8 GEMM) natively, why), asked once per process: the sampling loop
+    asks before every chunk."""
     from ..precision import native_bf16, native_int8_gemm
 
     return native_bf16("cpu") if kind == "bf16" else native_int8_gemm()
@@ -108,7 +109,7 @@ def graph_kind_of(layer: nn.Conv1d | nn.ConvTranspose1d, kind: PackedKind | None
         return None
     if kind == "bf16" or _packable(layer):
         return kind
-    return "bf16" if _native("bf16")[0] else None
+    return "bf16" if native_on_cpu("bf16")[0] else None
 
 
 def prepare_for_graph(module: nn.Module, kind: PackedKind | None) -> None:
@@ -119,8 +120,8 @@ def prepare_for_graph(module: nn.Module, kind: PackedKind | None) -> None:
     precision at a time."""
     if kind not in (None, "bf16", "int8"):
         raise ValueError(f"weight copies inside a compiled graph are bf16, int8 or none, got {kind!r}")
-    if kind == "int8" and not _native("int8")[0]:
-        raise ValueError(f"int8 weight copies cannot run inside a compiled graph here: {_native('int8')[1]}")
+    if kind == "int8" and not native_on_cpu("int8")[0]:
+        raise ValueError(f"int8 weight copies cannot run inside a compiled graph here: {native_on_cpu('int8')[1]}")
     for layer in module.modules():
         if isinstance(layer, (PackableConv1d, PackableConvTranspose1d)):
             layer._packed.graph_kind = graph_kind_of(layer, kind)

@@ -26,7 +26,8 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
-from ..precision import native_bf16, native_int8_gemm
+from ..precision import native_bf16
+from . import cpu_weights as packing
 from .base import ActionHead
 from .cpu_weights import PackedKind, packed_weights, prepare_for_graph
 from .params import DiffusionUnetParams
@@ -143,7 +144,7 @@ class DiffusionUnetHead(ActionHead):
         if device.type != "cpu" or self.cpu_weights == "fp32":
             return None
         if self.cpu_weights == "int8":
-            return "int8" if self._compiled_step is None or native_int8_gemm()[0] else None
+            return "int8" if self._compiled_step is None or packing.native_on_cpu("int8")[0] else None
         bf16 = self._fp32_on_cpu(device) and torch.get_autocast_dtype("cpu") == torch.bfloat16
         return "bf16" if bf16 and _cpu_has_native_bf16() else None
 
