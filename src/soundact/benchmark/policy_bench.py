@@ -186,9 +186,9 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
                repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto",
                compiled: bool = False) -> SpecTiming:
-    """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``
-    (both: ``<precision>, compiled int8 head``)
-    (both are about the chunk; ask for no training with them, it would be the same)."""
+    """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``,
+    the two together ``<precision>, compiled int8 head``. Both are about the chunk: ask for no training with them,
+    it would be the same."""
     weights = "" if head_weights == "auto" else f"{head_weights} "
     label = f"{precision}, compiled {weights}head" if compiled else f"{precision}, {weights}head" if weights else precision
     out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled),
