@@ -85,3 +85,39 @@ def test_training_records_the_resolved_choice(monkeypatch, tmp_path, features, e
     train(spec, data, tmp_path / "run", max_steps=1, progress=False)
     saved = yaml.safe_load((tmp_path / "run" / "spec.yaml").read_text())
     assert saved["training"]["precision"] == expected
+
+
+def test_a_slow_bf16_gemm_overrules_the_flags(monkeypatch):
+    monkeypatch.setattr(prec, "cpu_features", lambda: AMX)
+    monkeypatch.setattr(prec, "bf16_gemm_slowdown", lambda: 60.0)
+    choice = prec.choose_precision("auto", "cpu")
+    assert choice.precision == "fp32"
+    assert "60x slower" in choice.reason and "amx_bf16" in choice.reason
+
+
+def test_faked_flags_are_not_second_guessed_by_the_timing(monkeypatch):
+    monkeypatch.setattr(prec, "bf16_gemm_slowdown", lambda: 60.0)  # only the real flags are checked by a timing
+    assert prec.choose_precision("auto", "cpu", features=AMX).precision == "bf16"
+
+
+@pytest.mark.parametrize("cap, native", [("AVX2", False), ("avx512_core_vnni", False), ("AVX512_CORE_BF16", True),
+                                         ("AVX512_CORE_AMX", True), ("ALL", True), ("", True), ("bogus", True)])
+def test_a_onednn_isa_cap_turns_bf16_off(monkeypatch, cap, native):
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
+    choice = prec.choose_precision("auto", "cpu", features=AMX)
+    assert choice.bf16 is native
+    if not native:
+        assert f"ONEDNN_MAX_CPU_ISA={cap}" in choice.reason
+
+
+@pytest.mark.parametrize("cap, native", [("AVX2", False), ("AVX512_CORE_VNNI", True), ("", True)])
+def test_a_onednn_isa_cap_turns_int8_gemm_off(monkeypatch, cap, native):
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", cap)
+    ok, why = prec.native_int8_gemm({"avx512_vnni": True, "amx_int8": True})
+    assert ok is native
+    assert ("keeps oneDNN from it" in why) is not native
+
+
+def test_the_real_gemm_timing_is_a_ratio():
+    ratio = prec._time_gemms(size=(16, 32, 32), repeats=1)
+    assert 0 < ratio < float("inf")

@@ -6,11 +6,20 @@ any other CPU (AVX2-only x86, most ARM) torch emulates bf16 through fp32 convers
 ~10x *slower* than in fp32. So ``auto`` picks bf16 where it is native and fp32 elsewhere, an explicit ``bf16`` on an
 emulating CPU is honoured but warned about once, and every choice comes with a one-line reason that is printed and
 recorded with the run.
+
+The CPU's flags are not the whole story: ``ONEDNN_MAX_CPU_ISA`` can cap what oneDNN runs below what the CPU has
+(and is how this project measures an AVX2-only CPU on an AMX one: docs/performance.md), and a kernel or hypervisor
+can withhold AMX's tile state. So where the flags say bf16 is native, the cap is read and a 17-MFLOP bf16 GEMM is
+timed against the same GEMM in fp32, once per process: emulated bf16 is ~50-100x slower than fp32 there, native
+bf16 is faster.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -34,8 +43,52 @@ def cpu_features() -> dict[str, bool]:
         return {}
 
 
+# oneDNN's ISA names (its ONEDNN_MAX_CPU_ISA values) by rank; the AVX10 names are aliases of the AVX512 ones
+_ONEDNN_ISA_RANK = {
+    "SSE41": 0, "AVX": 1, "AVX2": 2, "AVX2_VNNI": 3, "AVX2_VNNI_2": 4, "AVX512_CORE": 5, "AVX512_CORE_VNNI": 6,
+    "AVX512_CORE_BF16": 7, "AVX512_CORE_FP16": 8, "AVX10_1_512": 8, "AVX512_CORE_AMX": 9, "AVX10_1_512_AMX": 9,
+    "AVX512_CORE_AMX_FP16": 10, "AVX10_1_512_AMX_FP16": 10,
+}
+_BF16_ISA, _INT8_ISA = "AVX512_CORE_BF16", "AVX512_CORE_VNNI"  # the lowest oneDNN ISA with each instruction set
+
+
+def onednn_cap_below(isa: str) -> str | None:
+    """The ``ONEDNN_MAX_CPU_ISA`` setting if it keeps oneDNN below ``isa`` (so that its instructions go unused
+    whatever the CPU has), else None. An unset, ``ALL``/``DEFAULT`` or unknown value caps nothing."""
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or ""
+    rank = _ONEDNN_ISA_RANK.get(cap.strip().upper())
+    return cap if rank is not None and rank < _ONEDNN_ISA_RANK[isa] else None
+
+
+def _time_gemms(size: tuple[int, int, int] = (128, 256, 256), repeats: int = 3) -> float:
+    """Seconds of a bf16 GEMM over seconds of the same GEMM in fp32 (best of ``repeats`` after a warm-up)."""
+    m, k, n = size
+    times = {}
+    for dtype in (torch.float32, torch.bfloat16):
+        a, b = torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)
+        torch.mm(a, b)  # oneDNN builds its kernel on the first call
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            torch.mm(a, b)
+            best = min(best, time.perf_counter() - start)
+        times[dtype] = max(best, 1e-9)
+    return times[torch.bfloat16] / times[torch.float32]
+
+
+@functools.lru_cache(maxsize=1)
+def bf16_gemm_slowdown() -> float:
+    """How many times slower a bf16 GEMM ran than fp32 here, measured once per process (~1 ms where bf16 is
+    native, ~70 ms where it is emulated). The tests fake it (tests/conftest.py)."""
+    return _time_gemms()
+
+
+SLOWDOWN_LIMIT = 2.0  # native bf16 GEMMs measure 0.2-0.6x fp32's time; emulated ones 50-100x
+
+
 def native_bf16(device: str | torch.device, features: dict[str, bool] | None = None) -> tuple[bool, str]:
-    """(does ``device`` run bf16 natively, why). ``features`` overrides the CPU flags (tests fake them)."""
+    """(does ``device`` run bf16 natively, why). ``features`` overrides the CPU flags (tests fake them); with the
+    real flags, the oneDNN cap and a timed GEMM must agree (module docstring)."""
     device = torch.device(device)
     if device.type == "cuda":
         ok = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
@@ -46,7 +99,16 @@ def native_bf16(device: str | torch.device, features: dict[str, bool] | None = N
     feats = cpu_features() if features is None else features
     native = [f for f in ("amx_bf16", "amx_tile", "avx512_bf16", "bf16", "sve_bf16") if feats.get(f)]
     if native:
-        return True, f"the CPU has native bf16 ({', '.join(native)})"
+        flags = ", ".join(native)
+        cap = onednn_cap_below(_BF16_ISA)
+        if cap is not None:
+            return False, f"the CPU has bf16 ({flags}), but ONEDNN_MAX_CPU_ISA={cap} keeps oneDNN from it: emulated"
+        if features is None:
+            slowdown = bf16_gemm_slowdown()
+            if slowdown > SLOWDOWN_LIMIT:
+                return False, (f"the CPU reports bf16 ({flags}), but a bf16 GEMM ran {slowdown:.0f}x slower than "
+                               "fp32 here (emulated: the OS or hypervisor may withhold AMX)")
+        return True, f"the CPU has native bf16 ({flags})"
     capability = torch.backends.cpu.get_cpu_capability()
     return False, f"the CPU ({capability}) has no AMX or AVX512-BF16: bf16 would be emulated, ~10x slower than fp32"
 
@@ -60,6 +122,9 @@ def native_int8_gemm(features: dict[str, bool] | None = None) -> tuple[bool, str
     if not native:
         capability = torch.backends.cpu.get_cpu_capability()
         return False, f"the CPU ({capability}) has no AMX-INT8 or AVX512-VNNI"
+    cap = onednn_cap_below(_INT8_ISA)
+    if cap is not None:
+        return False, f"the CPU has {', '.join(native)}, but ONEDNN_MAX_CPU_ISA={cap} keeps oneDNN from it"
     try:
         torch.ops.onednn.qlinear_pointwise.tensor  # noqa: B018 - present in x86 builds of torch >= 2.2
     except (AttributeError, RuntimeError):

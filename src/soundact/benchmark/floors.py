@@ -111,7 +111,8 @@ def measure_floors() -> MachineFloors:
         capability=torch.backends.cpu.get_cpu_capability(),
         native_bf16=ok,
         bf16_reason=reason,
-        features=" ".join(k for k in ("avx2", "avx512", "avx512_bf16", "amx_tile", "amx_bf16") if feats.get(k)),
+        features=" ".join([k for k in ("avx2", "avx512", "avx512_bf16", "amx_tile", "amx_bf16") if feats.get(k)]
+                          + ([f"(capped: {isa_caps()})"] if isa_caps() else [])),
         threads=torch.get_num_threads(),
         torch=torch.__version__,
         fp32_gflops=gemm_gflops(torch.float32),
@@ -127,7 +128,18 @@ def cpu_label() -> str:
     from ..precision import native_bf16
 
     native, reason = native_bf16("cpu")
-    return f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()}; bf16 {'native' if native else 'emulated'}: {reason})"
+    label = f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()}; bf16 {'native' if native else 'emulated'}: {reason})"
+    caps = isa_caps()
+    return f"{label}, instruction sets capped by {caps}" if caps else label
+
+
+ISA_CAP_VARIABLES = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
+
+
+def isa_caps() -> str:
+    """The environment variables that keep torch, oneDNN or MKL below the CPU's instruction sets (how an AMX Xeon
+    stands in for an AVX2-only CPU: docs/performance.md), as ``NAME=value`` pairs; empty if none is set."""
+    return " ".join(f"{k}={os.environ[k]}" for k in ISA_CAP_VARIABLES if os.environ.get(k))
 
 
 def thread_note() -> str:
