@@ -54,8 +54,15 @@ def test_an_encoder_that_does_not_ask_keeps_its_layout():
     assert all(m.weight.is_contiguous() for m in policy.vision.modules() if isinstance(m, nn.Conv2d))
 
 
-def test_an_avx2_cpu_keeps_the_default_layout_until_measured_there(tmp_path, monkeypatch):
+def test_an_avx2_cpu_lays_them_out_channels_last_too(tmp_path, monkeypatch):
     _capability(monkeypatch, "AVX2")
+    spec = tiny_spec()
+    loaded = load_policy(save_policy(tmp_path / "model.safetensors", _fitted(spec)))
+    assert _conv_layouts(loaded.vision) == {True} and _conv_layouts(loaded.audio) == {True}
+
+
+def test_a_cpu_where_it_was_not_measured_keeps_the_default_layout(tmp_path, monkeypatch):
+    _capability(monkeypatch, "DEFAULT")  # what torch reports on e.g. ARM without SVE
     spec = tiny_spec()
     loaded = load_policy(save_policy(tmp_path / "model.safetensors", _fitted(spec)))
     assert _conv_layouts(loaded.vision) == {False} and _conv_layouts(loaded.audio) == {False}

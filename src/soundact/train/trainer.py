@@ -44,7 +44,7 @@ from ..checkpoint import (
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..errors import TrainingError
-from ..policy import SoundActPolicy
+from ..policy import SoundActPolicy, prepare_for_cpu_training
 from ..precision import choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
 
@@ -187,6 +187,22 @@ def make_ema(params: list[torch.nn.Parameter], t: Any):
                     foreach=True)
 
 
+def match_state_layouts(optimizer: torch.optim.Optimizer) -> int:
+    """Give each optimizer state tensor its parameter's memory layout; returns how many changed. torch's fused CPU
+    AdamW walks a parameter, its gradient and its state through memory in step, so a state saved by a run whose
+    encoders were laid out otherwise (channels-last in fp32 on x86, :func:`prepare_for_cpu_training`; contiguous
+    elsewhere) would be paired with the wrong elements, silently."""
+    changed = 0
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            state = optimizer.state.get(p, {})
+            for key, value in state.items():
+                if torch.is_tensor(value) and value.shape == p.shape and value.stride() != p.stride():
+                    state[key] = torch.empty_like(p, dtype=value.dtype).copy_(value)
+                    changed += 1
+    return changed
+
+
 def clip_gradients(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
     """The global gradient-norm clip, through the foreach kernels on every device (torch's default uses them on
     CUDA only)."""
@@ -268,6 +284,8 @@ class Trainer:
         self.policy = SoundActPolicy(spec)
         fit_normalizer(self.policy, self.dataset)  # on the training episodes only
         self.policy.to(dev)
+        if dev.type == "cpu" and prepare_for_cpu_training(self.policy, self.use_bf16):
+            log.info("ResNet encoders laid out channels-last for fp32 training on this CPU")
         self.val_batches = self._val_batches(store, silent) if self.val_episodes else []
 
         self.per_rank_batch = max(1, t.batch_size // self.world)
@@ -304,6 +322,7 @@ class Trainer:
         """Continue from a training state: weights, optimizer, schedule, EMA, step and every random state."""
         self.policy.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        match_state_layouts(self.optimizer)
         self.schedule.load_state_dict(state["schedule"])
         self.ema.load_state_dict(state["ema"])
         self.ema.shadow_params = [p.to(self.dev) for p in self.ema.shadow_params]
