@@ -184,8 +184,9 @@ class SoundActPolicy(nn.Module):
         convolution on NHWC activations instead of reordering at every layer. Measured at batch 1 on a 2-core Xeon
         with AMX: the LeRobot-equivalent ResNet-18 (212 px, 2 frames) 1.37x faster in bf16 and 1.22x in fp32, the
         paper-size audio encoder 1.34x and 1.14x; the CPU profile's small encoders 1.0-1.1x; a ViT gains nothing,
-        so it does not ask. Training uses it in fp32 only (:func:`prepare_for_cpu_training`). Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors.
-        ``load_policy`` calls it only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
+        so it does not ask. Training uses it in fp32 only (:func:`prepare_for_cpu_training`). Values are
+        unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors. ``load_policy`` calls it
+        only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
         changed = 0
         for encoder in (self.vision, self.audio):
             if encoder is None or not getattr(encoder, "channels_last_on_cpu", False):
