@@ -33,6 +33,7 @@ AUDIO_AND_VISION = ("resnet18", "stft_magnitude")  # the ResNets of `ours` under
 
 def make_step(spec, precision: str, fast: bool):
     policy = _fitted_policy(spec).train()
+    policy.warm_up_augmentations()  # time the steady state, not the noise bank's filling
     params = [p for p in policy.parameters() if p.requires_grad]
     t = spec.training
     if fast:

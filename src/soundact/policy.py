@@ -167,6 +167,17 @@ class SoundActPolicy(nn.Module):
         actions = self.head.sample(self.encode(obs), generator=generator)
         return self.normalizer.unnormalize("action", actions.float())
 
+    def warm_up_augmentations(self) -> int:
+        """Fill the noise banks of the audio augmentations now rather than over the first training steps (a
+        synthesised bank of 256 clips is ~60 ms a step until it is full); returns the clips made. Benchmarks
+        call it so that their few timed steps measure the steady state; training does not need to."""
+        made = 0
+        for aug in (*self.audio_augment, *self.vision_augment):
+            source = getattr(aug, "noise_source", None)
+            if source is not None:
+                made += source.warm_up()
+        return made
+
     def set_head_weights(self, kind: str) -> None:
         """Which weight copies the diffusion head's large convolutions use on a CPU: ``auto`` (bf16 copies under
         bf16 on a native-bf16 CPU), ``fp32`` or ``int8`` (see ``heads/cpu_weights.py``). A head without packed

@@ -335,6 +335,27 @@ def test_bank_clips_are_fixed_and_calls_depend_only_on_the_generator():
     assert any((w == out).all(dim=1).any() for w in windows)
 
 
+def test_warming_up_fills_the_bank_with_the_clips_first_use_would_make():
+    warm = SynthNoise(16000, ["tone", "clicks"], bank=5, bank_seconds=0.25)
+    cold = SynthNoise(16000, ["tone", "clicks"], bank=5, bank_seconds=0.25)
+    warm.bank_clip(2)
+    assert warm.warm_up() == 4 and sorted(warm._bank) == [0, 1, 2, 3, 4]
+    assert warm.warm_up() == 0  # nothing left to make
+    assert torch.equal(warm.sample(3000, gen(7)), cold.sample(3000, gen(7)))
+    assert SynthNoise(16000, ["tone"]).warm_up() == 0  # no bank: every clip is made afresh anyway
+
+
+def test_a_policy_warms_up_its_audio_augmentations(tmp_path):
+    from helpers import tiny_spec
+    from soundact.policy import SoundActPolicy
+
+    policy = SoundActPolicy(tiny_spec("ours"))
+    sources = [a.noise_source for a in policy.audio_augment if hasattr(a, "noise_source")]
+    assert sources and all(isinstance(s, SynthNoise) for s in sources)
+    assert policy.warm_up_augmentations() == sum(s.bank for s in sources)
+    assert policy.warm_up_augmentations() == 0
+
+
 def test_sample_batch_is_independent_clips():
     src = SynthNoise(16000, ["tone"])
     batch = src.sample_batch(3, 1000, gen(0))

@@ -89,6 +89,11 @@ class NoiseSource(ABC):
             return torch.zeros(0, num_samples)
         return torch.stack([self.sample(num_samples, generator) for _ in range(batch)])
 
+    def warm_up(self) -> int:
+        """Make now what the source would otherwise make on first use; returns how many clips that was. For
+        benchmarks, whose few timed steps would otherwise pay for it (training pays it over its first steps)."""
+        return 0
+
 
 class FolderNoise(NoiseSource):
     """Clips from a folder of WAV files, at ``sample_rate``.
@@ -263,6 +268,13 @@ class SynthNoise(NoiseSource):
             kind = self.kinds[index % len(self.kinds)]
             self._bank[index] = self.synthesise(kind, self.bank_samples, torch.Generator().manual_seed(index))
         return self._bank[index]
+
+    def warm_up(self) -> int:
+        """Synthesise every clip of the bank not yet made (256 clips of 4 s: a few seconds, once)."""
+        missing = [i for i in range(self.bank) if i not in self._bank]
+        for i in missing:
+            self.bank_clip(i)
+        return len(missing)
 
     def sample(self, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
         if self.bank:

@@ -15,7 +15,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from ..heads.cpu_weights import weight_bytes
 from ..heads.diffusion_unet import DiffusionUnetHead
-from ..policy import SoundActPolicy, prepare_for_cpu_inference
+from ..policy import SoundActPolicy, prepare_for_cpu_inference, prepare_for_cpu_training
 from ..precision import choose_precision
 from ..specs import PolicySpec
 from .floors import MachineFloors, median, timed
@@ -164,6 +164,8 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     from ..train.trainer import clip_gradients, make_ema, make_optimizer
 
     policy = _fitted_policy(spec).train()
+    prepare_for_cpu_training(policy, precision == "bf16")  # as the trainer lays it out
+    policy.warm_up_augmentations()  # the timed steps measure the steady state, not the noise bank's filling
     params = [p for p in policy.parameters() if p.requires_grad]
     opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
     data = random_batch(spec, batch, with_action=True)
