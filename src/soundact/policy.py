@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from .errors import SoundactError
+from .finite import all_finite
 from .normalizer import Normalizer
 from .registry import RegistryError, get_component
 from .specs import ComponentSpec, PolicySpec, SpecError, component_failure, validate_params
@@ -127,7 +128,7 @@ class SoundActPolicy(nn.Module):
                 what = {"audio": f"[batch, channels={shape[0]}, samples={shape[1]} ({o.audio_seconds} s at "
                                  f"{o.audio_rate} Hz)]"}.get(key, f"[batch, {', '.join(map(str, shape))}]")
                 raise ObservationError(f"observation {key!r}: expected shape {what}, got {list(x.shape)}")
-            if x.is_floating_point() and not torch.isfinite(x).all():
+            if not all_finite(x):
                 raise ObservationError(f"observation {key!r} contains NaN or Inf values")
 
     def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..finite import all_finite
 from .base import Augmentation
 from .noise_sources import NoiseSource, _check_generator
 from .params import NoiseMixParams
@@ -129,7 +130,7 @@ class NoiseMixAugmentation(Augmentation):
         if not x.is_floating_point():
             raise ValueError(f"{name} expects floating-point waveforms, got {x.dtype}")
         self.check_channels(x.shape[1])
-        if not torch.isfinite(x).all():
+        if not all_finite(x):
             raise ValueError(f"{name}: the input waveforms contain NaN or infinite values")
 
     def augment(self, x: torch.Tensor, generator: torch.Generator | None = None) -> MixDetails:
