@@ -170,7 +170,7 @@ class SoundActPolicy(nn.Module):
 
     def warm_up_augmentations(self) -> int:
         """Fill the noise banks of the audio augmentations now rather than over the first training steps (a
-        synthesised bank of 256 clips is ~60 ms a step until it is full); returns the clips made. Benchmarks
+        synthesised bank of 256 clips costs ~50 ms a step until it is full); returns the clips made. Benchmarks
         call it so that their few timed steps measure the steady state; training does not need to."""
         made = 0
         for aug in (*self.audio_augment, *self.vision_augment):

@@ -8,7 +8,7 @@ emulating CPU is honoured but warned about once, and every choice comes with a o
 recorded with the run.
 
 The CPU's flags are not the whole story: ``ONEDNN_MAX_CPU_ISA`` can cap what oneDNN runs below what the CPU has
-(and is how this project measures an AVX2-only CPU on an AMX one: docs/performance.md), and a kernel or hypervisor
+(and is how this project measures an AVX2-only CPU on an AMX one: docs/performance-lerobot.md), and a kernel or hypervisor
 can withhold AMX's tile state. So where the flags say bf16 is native, the cap is read and a 17-MFLOP bf16 GEMM is
 timed against the same GEMM in fp32, once per process: emulated bf16 is ~50-100x slower than fp32 there, native
 bf16 is faster.

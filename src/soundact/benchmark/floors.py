@@ -105,6 +105,7 @@ class MachineFloors:
 def measure_floors() -> MachineFloors:
     feats = cpu_features()
     ok, reason = native_bf16("cpu")
+    caps = isa_caps()
     read, copy = memory_gbps()
     return MachineFloors(
         cpu=cpu_model(),
@@ -112,7 +113,7 @@ def measure_floors() -> MachineFloors:
         native_bf16=ok,
         bf16_reason=reason,
         features=" ".join([k for k in ("avx2", "avx512", "avx512_bf16", "amx_tile", "amx_bf16") if feats.get(k)]
-                          + ([f"(capped: {isa_caps()})"] if isa_caps() else [])),
+                          + ([f"(capped: {caps})"] if caps else [])),
         threads=torch.get_num_threads(),
         torch=torch.__version__,
         fp32_gflops=gemm_gflops(torch.float32),
@@ -138,7 +139,7 @@ ISA_CAP_VARIABLES = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_IN
 
 def isa_caps() -> str:
     """The environment variables that keep torch, oneDNN or MKL below the CPU's instruction sets (how an AMX Xeon
-    stands in for an AVX2-only CPU: docs/performance.md), as ``NAME=value`` pairs; empty if none is set."""
+    stands in for an AVX2-only CPU: docs/performance-lerobot.md), as ``NAME=value`` pairs; empty if none is set."""
     return " ".join(f"{k}={os.environ[k]}" for k in ISA_CAP_VARIABLES if os.environ.get(k))
 
 
