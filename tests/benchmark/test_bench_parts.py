@@ -26,6 +26,7 @@ def _probe(config) -> subprocess.CompletedProcess:
     ('{"nope": 1}', "nope"),
     ('{"horizon": "x"}', "horizon"),
     ("not json", "JSON"),
+    ('{"device": "tpu"}', "device"),
 ])
 def test_the_probe_refuses_a_bad_config(config, fragment):
     out = _probe(config)
@@ -51,7 +52,11 @@ def test_the_lerobot_config_mirrors_the_equivalent_spec():
     assert cfg["image_size"] == 212 and cfg["down_dims"] == [256, 512, 1024]
     assert cfg["state_dim"] == cfg["action_dim"] == 7
     assert cfg["num_inference_steps"] == spec.head.params["num_inference_steps"] == 16
+    assert cfg["device"] == "cpu"
+    assert report.lerobot_config(spec, repeats=3, train_batch=64, device="cuda:0")["device"] == "cuda"
     json.dumps(cfg)  # it crosses a process boundary as JSON
+    probe = __import__("soundact.benchmark.lerobot_probe", fromlist=["FIELDS"])
+    assert set(cfg) <= set(probe.FIELDS)  # every key the bench sends is one the probe accepts
 
 
 def test_floor_ratio_and_median():
@@ -130,3 +135,68 @@ def test_the_floors_are_the_faster_measurement_and_every_floor_follows_them():
     assert floors_ms["head, one step"] == pytest.approx(2.5)
     assert floors_ms["chunk"] == pytest.approx(15.0)  # the sum of its parts' floors, not one max over its totals
     assert timing.train_floor_s == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("device, fragment", [
+    ("xpu", "cpu or cuda"),
+    ("tpu", "not a device name"),
+    ("not a device", "not a device name"),
+    ("meta", "cpu or cuda"),
+])
+def test_the_bench_refuses_a_device_it_cannot_measure(device, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        report.check_bench_device(device)
+    assert report.check_bench_device("cpu").type == "cpu"
+
+
+def test_the_bench_says_when_there_is_no_cuda(capsys):
+    import torch
+
+    from soundact.cli import main
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    assert main(["bench", "--device", "cuda", "--quick", "--out", "/nonexistent/never-written.md"]) == 2
+    err = capsys.readouterr().err
+    assert "--device cuda" in err and "no CUDA device" in err
+
+
+def test_every_timed_call_waits_for_the_device_before_and_after(monkeypatch):
+    from soundact.benchmark import floors
+
+    events: list[str] = []
+    monkeypatch.setattr(floors, "synchronizer", lambda device: lambda: events.append("sync"))
+    times = floors.timed(lambda: events.append("call"), repeats=2, warmup=1, device="cuda")
+    assert len(times) == 2
+    # the warm-up's queued work is drained before the first timed call, each timed call's before its clock stops
+    assert events == ["call", "sync", "call", "sync", "sync", "call", "sync"]
+
+
+def test_a_device_report_names_the_device_and_its_host():
+    from soundact.benchmark.floors import MachineFloors
+
+    gpu = MachineFloors(cpu="NVIDIA H100 80GB HBM3", capability="CUDA sm_90", native_bf16=True, bf16_reason="t",
+                        features="", threads=16, torch="x", fp32_gflops=5e4, bf16_gflops=7e5, read_gbps=3e3,
+                        copy_gbps=3e3, device="cuda:0", host="AMD EPYC")
+    md, _ = report.render(gpu, [], [], None, "not run", "soundact bench --device cuda", 1.0)
+    assert "| device | cuda:0: NVIDIA H100 80GB HBM3 (CUDA sm_90)" in md and "| host CPU | AMD EPYC |" in md
+    assert "| CPU |" not in md
+    assert "Not run (`--no-sim`)" in md  # no simulator rows: the section says why it is empty
+
+
+def test_the_random_batch_is_the_same_numbers_on_every_device():
+    from helpers import TINY
+    from soundact.benchmark.policy_bench import random_batch
+    from soundact.specs import load_spec
+
+    spec = load_spec("ours", "cpu", TINY)
+    here, there = random_batch(spec, 2, with_action=True), random_batch(spec, 2, with_action=True, device="meta")
+    assert set(here) == set(there) and all(there[k].device.type == "meta" for k in there)
+    assert all(there[k].shape == here[k].shape and there[k].dtype == here[k].dtype for k in here)
+
+
+def test_floors_refuse_a_device_they_cannot_time():
+    from soundact.benchmark.floors import measure_floors
+
+    with pytest.raises(ValueError, match="CPU or a CUDA device"):
+        measure_floors("meta")

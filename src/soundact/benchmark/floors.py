@@ -23,38 +23,52 @@ def median(xs: list[float]) -> float:
     return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
 
 
-def timed(fn, repeats: int, warmup: int = 1) -> list[float]:
-    """Seconds per call of ``fn`` (after ``warmup`` untimed calls)."""
+def synchronizer(device: str | torch.device = "cpu"):
+    """What waits for ``device``'s queued work: nothing on a CPU; a GPU runs kernels asynchronously, so a wall-clock
+    time means nothing until the queue has drained."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return lambda: torch.cuda.synchronize(device)
+    return lambda: None
+
+
+def timed(fn, repeats: int, warmup: int = 1, device: str | torch.device = "cpu") -> list[float]:
+    """Seconds per call of ``fn`` (after ``warmup`` untimed calls), each call's queued device work included."""
+    sync = synchronizer(device)
     for _ in range(warmup):
         fn()
     out = []
     for _ in range(repeats):
+        sync()
         t = time.perf_counter()
         fn()
+        sync()
         out.append(time.perf_counter() - t)
     return out
 
 
-def gemm_gflops(dtype: torch.dtype, repeats: int = 5, budget_s: float = 2.0) -> float:
-    """Square matmul rate. Starts small so an emulated dtype (bf16 on AVX2: < 1 GFLOP/s) costs seconds, not minutes."""
-    n = 256
+def gemm_gflops(dtype: torch.dtype, repeats: int = 5, budget_s: float = 2.0, device: str | torch.device = "cpu") -> float:
+    """Square matmul rate. Starts small so an emulated dtype (bf16 on AVX2: < 1 GFLOP/s) costs seconds, not minutes;
+    on a GPU it goes up to 8192, the size at which an H100's bf16 rate is reached."""
+    device = torch.device(device)
+    n, largest = 256, 8192 if device.type == "cuda" else 2048
     while True:
-        a = torch.randn(n, n, dtype=dtype)
-        b = torch.randn(n, n, dtype=dtype)
-        t = median(timed(lambda: a @ b, repeats=3, warmup=1))  # noqa: B023 (called within this iteration)
-        if n >= 2048 or t * 8 * repeats > budget_s:  # the next size would take too long: measure at this one
+        a = torch.randn(n, n, dtype=dtype, device=device)
+        b = torch.randn(n, n, dtype=dtype, device=device)
+        t = median(timed(lambda: a @ b, repeats=3, warmup=1, device=device))  # noqa: B023 (called within this iteration)
+        if n >= largest or t * 8 * repeats > budget_s:  # the next size would take too long: measure at this one
             break
         n *= 2
-    t = median(timed(lambda: a @ b, repeats=repeats, warmup=1))
+    t = median(timed(lambda: a @ b, repeats=repeats, warmup=1, device=device))
     return 2 * n**3 / t / 1e9
 
 
-def memory_gbps(mib: int = 512, repeats: int = 5) -> tuple[float, float]:
+def memory_gbps(mib: int = 512, repeats: int = 5, device: str | torch.device = "cpu") -> tuple[float, float]:
     """(read, copy) bandwidth in GB/s over a buffer far larger than any cache (filled, so pages are real)."""
-    x = torch.randn(mib * 2**20 // 4)
+    x = torch.randn(mib * 2**20 // 4, device=device)
     y = torch.empty_like(x)
-    read = median(timed(lambda: x.sum(), repeats))
-    copy = median(timed(lambda: y.copy_(x), repeats))
+    read = median(timed(lambda: x.sum(), repeats, device=device))
+    copy = median(timed(lambda: y.copy_(x), repeats, device=device))
     nbytes = x.numel() * 4
     return nbytes / read / 1e9, 2 * nbytes / copy / 1e9
 
@@ -72,6 +86,9 @@ def cpu_model() -> str:
 
 @dataclass
 class MachineFloors:
+    """The rates of the device the figures run on: the CPU's, or with ``device="cuda"`` the GPU's (``cpu`` then
+    names the GPU and ``capability`` its compute capability; the host CPU is in ``host``)."""
+
     cpu: str
     capability: str
     native_bf16: bool
@@ -83,6 +100,8 @@ class MachineFloors:
     bf16_gflops: float
     read_gbps: float
     copy_gbps: float
+    device: str = "cpu"
+    host: str = ""
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -102,7 +121,10 @@ class MachineFloors:
                        read_gbps=max(self.read_gbps, other.read_gbps), copy_gbps=max(self.copy_gbps, other.copy_gbps))
 
 
-def measure_floors() -> MachineFloors:
+def measure_floors(device: str | torch.device = "cpu") -> MachineFloors:
+    device = torch.device(device)
+    if device.type != "cpu":
+        return _device_floors(device)
     feats = cpu_features()
     ok, reason = native_bf16("cpu")
     caps = isa_caps()
@@ -120,6 +142,33 @@ def measure_floors() -> MachineFloors:
         bf16_gflops=gemm_gflops(torch.bfloat16),
         read_gbps=read,
         copy_gbps=copy,
+        device="cpu",
+        host=cpu_model(),
+    )
+
+
+def _device_floors(device: torch.device) -> MachineFloors:
+    from ..precision import choose_precision
+
+    if device.type != "cuda":
+        raise ValueError(f"floors can be measured on a CPU or a CUDA device, not on {device.type!r}")
+    choice = choose_precision("auto", device)
+    major, minor = torch.cuda.get_device_capability(device)
+    read, copy = memory_gbps(mib=2048, device=device)
+    return MachineFloors(
+        cpu=torch.cuda.get_device_name(device),
+        capability=f"CUDA sm_{major}{minor}",
+        native_bf16=choice.bf16,
+        bf16_reason=choice.reason,
+        features="",
+        threads=torch.get_num_threads(),
+        torch=f"{torch.__version__}, CUDA {torch.version.cuda}",
+        fp32_gflops=gemm_gflops(torch.float32, device=device),
+        bf16_gflops=gemm_gflops(torch.bfloat16, device=device),
+        read_gbps=read,
+        copy_gbps=copy,
+        device=str(device),
+        host=cpu_model(),
     )
 
 

@@ -7,8 +7,8 @@ Runs inside LeRobot's own environment (it pins its own torch), so it must not im
 
 Every config key has the default of the issue's side-by-side measurement (ResNet-18 GroupNorm at 212 px, 2
 observation steps, UNet 256/512/1024 k5 g8, DDIM 16 of 100, 7-d state and action, batch 64), so ``--config '{}'``
-is the full run. The policy is built at random init (no hub, no pretrained backbone) and measured on the CPU in
-fp32 under ``torch.set_num_threads(threads)``:
+is the full run. The policy is built at random init (no hub, no pretrained backbone) and measured on ``device``
+(``cpu``, the default, or ``cuda``) in fp32 under ``torch.set_num_threads(threads)``:
 
 - one action chunk at batch 1: LeRobot's preprocessor (mean/std normalisation), ``DiffusionModel.generate_actions``
   (what ``predict_action_chunk`` calls once the observation queue is stacked) and the postprocessor; also its two
@@ -51,6 +51,7 @@ FIELDS: dict[str, tuple[object, str]] = {
     "repeats": (3, "int"),
     "warmup": (1, "int0"),
     "threads": (2, "int"),
+    "device": ("cpu", "device"),
 }
 
 # ImageNet colour statistics: the normalisation soundact's ResNet applies, so both sides do the same work
@@ -82,7 +83,10 @@ def parse_config(text: str) -> dict:
     cfg: dict = {}
     for key, (default, kind) in FIELDS.items():
         v = raw.get(key, default)
-        if kind == "int_list":
+        if kind == "device":
+            if v not in ("cpu", "cuda"):
+                raise ProbeError(f"--config field '{key}': expected \"cpu\" or \"cuda\", got {v!r}", 2)
+        elif kind == "int_list":
             if not isinstance(v, list) or not v or not all(_is_int(d) and d > 0 for d in v):
                 raise ProbeError(f"--config field '{key}': expected a non-empty list of positive ints, got {v!r}", 2)
             v = list(v)
@@ -156,7 +160,7 @@ def build(lr: dict, cfg: dict):
         noise_scheduler_type="DDIM",
         num_train_timesteps=cfg["num_train_timesteps"],
         num_inference_steps=cfg["num_inference_steps"],
-        device="cpu",
+        device=cfg["device"],
         push_to_hub=False,
     )
     torch.manual_seed(0)
@@ -168,16 +172,19 @@ def build(lr: dict, cfg: dict):
         lr["ACTION"]: {"mean": torch.zeros(cfg["action_dim"]), "std": torch.ones(cfg["action_dim"])},
     }
     pre, post = lr["make_processors"](config, dataset_stats=stats)
-    return config, policy, pre, post
+    return config, policy.to(cfg["device"]), pre, post
 
 
-def _timed(fn, repeats: int, warmup: int) -> list[float]:
+def _timed(fn, repeats: int, warmup: int, sync=lambda: None) -> list[float]:
+    """``sync`` waits for a GPU's queued kernels, so each time holds the work it started."""
     for _ in range(warmup):
         fn()
     out = []
     for _ in range(repeats):
+        sync()
         t0 = time.perf_counter()
         fn()
+        sync()
         out.append(time.perf_counter() - t0)
     return out
 
@@ -188,6 +195,7 @@ def measure(lr: dict, cfg: dict) -> dict:
     with contextlib.suppress(RuntimeError):  # only settable before the first parallel region
         torch.set_num_interop_threads(1)
     config, policy, pre, post = build(lr, cfg)
+    sync = (lambda: torch.cuda.synchronize()) if cfg["device"] == "cuda" else (lambda: None)
     img, st, act, imgs = lr["OBS_IMAGE"], lr["OBS_STATE"], lr["ACTION"], lr["OBS_IMAGES"]
     s, t, reps, warm = cfg["image_size"], cfg["n_obs_steps"], cfg["repeats"], cfg["warmup"]
     g = torch.Generator().manual_seed(0)
@@ -206,11 +214,11 @@ def measure(lr: dict, cfg: dict) -> dict:
         return post(policy.diffusion.generate_actions(stacked(pre(obs))))
 
     with torch.no_grad():
-        chunk_s = _timed(chunk, reps, warm)
-        ready = stacked(pre(obs))
-        vision_s = _timed(lambda: policy.diffusion._prepare_global_conditioning(ready), reps, warm)
+        chunk_s = _timed(chunk, reps, warm, sync)
+        ready = stacked(pre(obs))  # its preprocessor moves the batch to the policy's device
+        vision_s = _timed(lambda: policy.diffusion._prepare_global_conditioning(ready), reps, warm, sync)
         cond = policy.diffusion._prepare_global_conditioning(ready)
-        unet_s = _timed(lambda: policy.diffusion.conditional_sample(1, global_cond=cond), reps, warm)
+        unet_s = _timed(lambda: policy.diffusion.conditional_sample(1, global_cond=cond), reps, warm, sync)
         n_out = tuple(chunk().shape)
     if n_out != (1, cfg["n_action_steps"], cfg["action_dim"]):
         raise RuntimeError(f"a chunk has shape {list(n_out)}, expected [1, {cfg['n_action_steps']}, {cfg['action_dim']}]")
@@ -222,7 +230,7 @@ def measure(lr: dict, cfg: dict) -> dict:
         "torch_version": torch.__version__,
         "threads": torch.get_num_threads(),
         "precision": "fp32",
-        "device": "cpu",
+        "device": cfg["device"],
         "chunk_shape": list(n_out),
         "chunk_ms": [round(x, 2) for x in chunk_ms],
         "chunk_ms_median": round(statistics.median(chunk_ms), 2),
@@ -256,7 +264,7 @@ def measure(lr: dict, cfg: dict) -> dict:
         if not torch.isfinite(loss):
             raise RuntimeError(f"the training loss is not finite: {loss.item()}")
 
-    train_s = _timed(train_step, reps, warm)  # the warm-up also allocates AdamW's state
+    train_s = _timed(train_step, reps, warm, sync)  # the warm-up also allocates AdamW's state
     train_med = statistics.median(train_s)
     out.update({
         "train_step_s": [round(x, 4) for x in train_s],

@@ -58,11 +58,14 @@ class SpecTiming:
             self.train_floor_s = self.train_gflop / floors.peak_gflops(self.compute_precision)
 
 
-def _autocast(precision: str):
-    return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+def _autocast(precision: str, device: str | torch.device = "cpu"):
+    if precision != "bf16":
+        return contextlib.nullcontext()
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
 
 
-def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: int = 0) -> dict[str, torch.Tensor]:
+def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: int = 0,
+                 device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     o, a = spec.observation, spec.action
     out = {"state": torch.randn(batch, o.n_obs_steps, o.state_dim, generator=g)}
@@ -73,15 +76,20 @@ def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: 
         out["audio"] = 0.1 * torch.randn(batch, o.audio_channels, o.audio_samples, generator=g)
     if with_action:
         out["action"] = torch.randn(batch, a.horizon, a.dim, generator=g)
-    return out
+    return {k: v.to(device) for k, v in out.items()}  # drawn on the CPU, so every device sees the same numbers
 
 
-def _fitted_policy(spec: PolicySpec) -> SoundActPolicy:
+def _fitted_policy(spec: PolicySpec, device: str | torch.device = "cpu") -> SoundActPolicy:
     torch.manual_seed(0)
     policy = SoundActPolicy(spec)
     o, a = spec.observation, spec.action
     policy.normalizer.fit({"state": torch.randn(64, o.state_dim), "action": torch.randn(64, a.dim)})
-    return policy
+    return policy.to(device)
+
+
+def _prepare_for_inference(policy: SoundActPolicy, device: torch.device) -> None:
+    if device.type == "cpu":
+        prepare_for_cpu_inference(policy)  # as load_policy prepares a policy for CPU inference
 
 
 def _flops(fn) -> float:
@@ -105,51 +113,56 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
 
 
 def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
-                head_weights: str = "auto", compiled: bool = False) -> list[PartTiming]:
-    policy = _fitted_policy(spec).eval()
-    prepare_for_cpu_inference(policy)  # as load_policy prepares a policy for CPU inference
+                head_weights: str = "auto", compiled: bool = False,
+                device: str | torch.device = "cpu") -> list[PartTiming]:
+    device = torch.device(device)
+    policy = _fitted_policy(spec, device).eval()
+    _prepare_for_inference(policy, device)
     policy.set_head_weights(head_weights)
     if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
-        policy.compile_for_inference("cpu", precision)
-    obs = random_batch(spec, 1)
+        policy.compile_for_inference(device, precision)
+    obs = random_batch(spec, 1, device=device)
     steps = getattr(policy.head.params, "num_inference_steps", 1)
 
     def floor_ms(gflop: float, mb: float) -> float:
         return floors.floor_ms(gflop, mb, precision)
 
+    def ms(run) -> float:
+        return 1e3 * median(timed(run, repeats, device=device))
+
     parts: list[PartTiming] = []
-    with torch.no_grad(), _autocast(precision):
+    with torch.no_grad(), _autocast(precision, device):
         tokens = []
         vision, audio = policy.vision, policy.audio  # bound here, so the lambdas see them checked
         if vision is not None:
             images = obs["image"].float() / 255.0
             run = lambda: vision(images)  # noqa: E731
             gf, mb = _flops(run), _param_mb(vision)
-            parts.append(PartTiming("vision", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+            parts.append(PartTiming("vision", ms(run), gf, mb, floor_ms(gf, mb)))
             tokens.append(run())
         if audio is not None:
             run = lambda: audio(obs["audio"])  # noqa: E731
             gf, mb = _flops(run), _param_mb(audio)
-            parts.append(PartTiming("audio", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+            parts.append(PartTiming("audio", ms(run), gf, mb, floor_ms(gf, mb)))
             tokens.append(run())
         joined = torch.cat(tokens, dim=1)
         run = lambda: policy.fusion(joined, policy.modality_ids)  # noqa: E731
         gf, mb = _flops(run), _param_mb(policy.fusion)
-        parts.append(PartTiming("fusion", 1e3 * median(timed(run, repeats)), gf, mb, floor_ms(gf, mb)))
+        parts.append(PartTiming("fusion", ms(run), gf, mb, floor_ms(gf, mb)))
         cond = policy.encode(obs)
         run = lambda: policy.head.sample(cond)  # noqa: E731
         gf = _flops(run)
         # every denoising step reads the UNet's weights once (its large convolutions' bf16 copies, where the loop
         # uses them); the FiLM projections are read once per chunk
-        packed = policy.head.packed_kind(torch.device("cpu")) if isinstance(policy.head, DiffusionUnetHead) else None
+        packed = policy.head.packed_kind(device) if isinstance(policy.head, DiffusionUnetHead) else None
         in_graph = bool(getattr(policy.head, "is_compiled", False))
         per_step = weight_bytes(policy.head, packed, exclude=".film.", in_graph=in_graph) / 1e6
         mb = steps * per_step + (_param_mb(policy.head) - _param_mb(policy.head, ".film."))
-        head_ms = 1e3 * median(timed(run, repeats))
+        head_ms = ms(run)
         parts.append(PartTiming(f"head ({steps} steps)", head_ms, gf, mb, floor_ms(gf, mb)))
         parts.append(PartTiming("head, one step", head_ms / steps, gf / steps, mb / steps, floor_ms(gf, mb) / steps))
         run = lambda: policy.predict_action_chunk(obs)  # noqa: E731
-        total = 1e3 * median(timed(run, repeats))
+        total = ms(run)
         gf_all = sum(p.gflop for p in parts if p.part != "head, one step")
         mb_all = sum(p.weight_mb for p in parts if p.part != "head, one step")
         parts.append(PartTiming("chunk", total, gf_all, mb_all, sum(p.floor_ms for p in parts
@@ -158,20 +171,22 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
 
 
 def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, batch: int,
-                     repeats: int = 3) -> tuple[float, float, float]:
+                     repeats: int = 3, device: str | torch.device = "cpu") -> tuple[float, float, float]:
     """(seconds per optimizer step, floor seconds, GFLOP of one step) at ``batch``: forward loss, backward, clip, AdamW, EMA, built
     as the trainer builds them."""
     from ..train.trainer import clip_gradients, make_ema, make_optimizer
 
-    policy = _fitted_policy(spec).train()
-    prepare_for_cpu_training(policy, precision == "bf16")  # as the trainer lays it out
+    device = torch.device(device)
+    policy = _fitted_policy(spec, device).train()
+    if device.type == "cpu":
+        prepare_for_cpu_training(policy, precision == "bf16")  # as the trainer lays it out
     policy.warm_up_augmentations()  # the timed steps measure the steady state, not the noise bank's filling
     params = [p for p in policy.parameters() if p.requires_grad]
     opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
-    data = random_batch(spec, batch, with_action=True)
+    data = random_batch(spec, batch, with_action=True, device=device)
 
     def step() -> None:
-        with _autocast(precision):
+        with _autocast(precision, device):
             loss = policy.compute_loss(data)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -179,31 +194,31 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
         opt.step()
         ema.step(params)
 
-    with _autocast(precision):
+    with _autocast(precision, device):
         fwd_gflop = _flops(lambda: policy.compute_loss(data))
     floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
-    return median(timed(step, repeats)), floor, 3 * fwd_gflop
+    return median(timed(step, repeats, device=device)), floor, 3 * fwd_gflop
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
                repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto",
-               compiled: bool = False) -> SpecTiming:
+               compiled: bool = False, device: str | torch.device = "cpu") -> SpecTiming:
     """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``,
     the two together ``<precision>, compiled int8 head``. Both are about the chunk: ask for no training with them,
     it would be the same."""
     weights = "" if head_weights == "auto" else f"{head_weights} "
     label = f"{precision}, compiled {weights}head" if compiled else f"{precision}, {weights}head" if weights else precision
-    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled),
+    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled, device),
                      compute_precision=precision)
     if train_batch:
         out.train_batch = train_batch
         out.train_step_s, out.train_floor_s, out.train_gflop = train_throughput(spec, floors, precision, train_batch,
-                                                                                train_repeats)
+                                                                                train_repeats, device)
         out.train_samples_per_s = train_batch / out.train_step_s
     return out
 
 
-def precisions_to_run(spec: PolicySpec) -> list[str]:
+def precisions_to_run(spec: PolicySpec, device: str | torch.device = "cpu") -> list[str]:
     """The precision ``auto`` picks here, and fp32 beside it when that differs (to show what the choice buys)."""
-    chosen = choose_precision(spec.training.precision, "cpu").precision
+    chosen = choose_precision(spec.training.precision, device).precision
     return [chosen] if chosen == "fp32" else [chosen, "fp32"]

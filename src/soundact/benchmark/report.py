@@ -37,9 +37,9 @@ LEROBOT_EQUIVALENT = {
 }
 
 
-def lerobot_config(spec: PolicySpec, repeats: int, train_batch: int) -> dict:
+def lerobot_config(spec: PolicySpec, repeats: int, train_batch: int, device: str = "cpu") -> dict:
     o, a, h = spec.observation, spec.action, spec.head.params
-    return {"image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
+    return {"device": torch.device(device).type, "image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
             "horizon": a.horizon, "n_action_steps": a.n_action_steps, "down_dims": h["down_dims"],
             "kernel_size": h["kernel_size"], "n_groups": h["n_groups"],
             "num_inference_steps": h["num_inference_steps"], "num_train_timesteps": h["num_train_timesteps"],
@@ -67,7 +67,8 @@ class Interleaved:
         return [lr / o for o, lr in zip(self.ours[label], self.lerobot)]
 
 
-def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int, log=print) -> Interleaved:
+def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int, log=print,
+                       device: str | torch.device = "cpu") -> Interleaved:
     """Our chunk in each variant of the equivalent spec, then LeRobot's (chunk only), in turn, ``rounds`` times.
 
     A virtual machine's speed can drift by tens of percent within minutes, so a ratio of two figures taken minutes
@@ -75,25 +76,28 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
     median of the rounds' ratios with their range."""
     import copy
 
-    from ..policy import SoundActPolicy, prepare_for_cpu_inference
+    from ..policy import SoundActPolicy
     from .floors import timed
-    from .policy_bench import _autocast, _fitted_policy, random_batch
+    from .policy_bench import _autocast, _fitted_policy, _prepare_for_inference, random_batch
 
-    base = _fitted_policy(spec).eval()
-    prepare_for_cpu_inference(base)
-    obs = random_batch(spec, 1)
-    chosen = precisions_to_run(spec)
+    device = torch.device(device)
+    cpu = device.type == "cpu"
+    base = _fitted_policy(spec, device).eval()
+    _prepare_for_inference(base, device)
+    obs = random_batch(spec, 1, device=device)
+    chosen = precisions_to_run(spec, device)
     variants: dict[str, tuple[SoundActPolicy, str, str]] = {p: (base, p, "auto") for p in chosen}
-    variants["fp32, int8 head"] = (base, "fp32", "int8")
+    if cpu:  # the int8 copies are a CPU path
+        variants["fp32, int8 head"] = (base, "fp32", "int8")
     compiled = copy.deepcopy(base)
-    compiled.compile_for_inference("cpu", chosen[0])
+    compiled.compile_for_inference(device, chosen[0])
     variants[f"{chosen[0]}, compiled head"] = (compiled, chosen[0], "auto")
-    if native_int8_gemm()[0]:  # int8 copies inside the graph need oneDNN's int8 GEMM
+    if cpu and native_int8_gemm()[0]:  # int8 copies inside the graph need oneDNN's int8 GEMM
         compiled8 = copy.deepcopy(base)
         compiled8.set_head_weights("int8")
-        compiled8.compile_for_inference("cpu", chosen[0])
+        compiled8.compile_for_inference(device, chosen[0])
         variants[f"{chosen[0]}, compiled int8 head"] = (compiled8, chosen[0], "int8")
-    config = lerobot_config(spec, repeats, train_batch=0)
+    config = lerobot_config(spec, repeats, train_batch=0, device=str(device))
     out = Interleaved({label: [] for label in variants}, [])
     for r in range(rounds):
         log(f"side by side with LeRobot, round {r + 1} of {rounds} ...")
@@ -101,11 +105,11 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
             policy.set_head_weights(weights)
 
             def chunk(policy=policy, precision=precision):
-                with torch.no_grad(), _autocast(precision):
+                with torch.no_grad(), _autocast(precision, device):
                     return policy.predict_action_chunk(obs)
 
             chunk()
-            out.ours[label].append(1e3 * median(timed(chunk, repeats)))
+            out.ours[label].append(1e3 * median(timed(chunk, repeats, device=device)))
         out.lerobot.append(float(run_lerobot(python, config)["chunk_ms_median"]))
     base.set_head_weights("auto")
     return out
@@ -147,7 +151,9 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "",
         "| | |",
         "| --- | --- |",
-        f"| CPU | {f.cpu} ({f.capability}; flags {f.features or 'none of avx2/avx512/amx'}) |",
+        *([f"| CPU | {f.cpu} ({f.capability}; flags {f.features or 'none of avx2/avx512/amx'}) |"] if f.device == "cpu"
+          else [f"| device | {f.device}: {f.cpu} ({f.capability}); every figure below ran on it |",
+                f"| host CPU | {f.host} |"]),
         f"| bf16 | {'native' if f.native_bf16 else 'emulated'}: {f.bf16_reason} |",
         f"| threads | {f.threads} (torch {f.torch}) |",
         f"| fp32 GEMM | {seen('fp32_gflops')} GFLOP/s |",
@@ -227,7 +233,11 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
                          f"{max(ratios):.2f}x |")
             csv_rows.append({"section": "lerobot", "spec": LEROBOT_EQUIVALENT["name"], "precision": label,
                              "part": "chunk speed-up, interleaved", "value": round(mid, 3), "unit": "x", "floor": ""})
-    lines += ["", "## Simulator", "", "| configuration | steps/s | x real time (20 steps/s) |", "| --- | ---: | ---: |"]
+    lines += ["", "## Simulator", ""]
+    if not sims:
+        lines.append("Not run (`--no-sim`).")
+    else:
+        lines += ["| configuration | steps/s | x real time (20 steps/s) |", "| --- | ---: | ---: |"]
     for label, sps in sims:
         lines.append(f"| {label} | {sps:.0f} | {sps / 20:.1f} |")
         csv_rows.append({"section": "sim", "spec": "", "precision": "", "part": label, "value": round(sps, 1),
@@ -235,44 +245,71 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
     return "\n".join(lines) + "\n", csv_rows
 
 
+def check_bench_device(device: str) -> torch.device:
+    """``--device`` as a torch device, or a ValueError saying why this machine cannot bench on it."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as exc:
+        raise ValueError(f"--device: {device!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
+    if dev.type == "cpu":
+        return dev
+    if dev.type != "cuda":
+        raise ValueError(f"--device: soundact bench measures on cpu or cuda, got {device!r}")
+    if not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA device")
+    if dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) here (cuda:0 .. "
+                         f"cuda:{torch.cuda.device_count() - 1})")
+    return dev
+
+
 def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | None = None, *,
-              lerobot_python: str | None = None, repeats: int = 5, paper_train_batch: int = 8,
-              quick: bool = False, rounds: int = 3, log=print) -> str:
-    """Everything in one process; the LeRobot probe (if asked) runs last, alone."""
+              lerobot_python: str | None = None, repeats: int = 5, paper_train_batch: int | None = None,
+              quick: bool = False, rounds: int = 3, device: str = "cpu", simulator: bool = True, log=print) -> str:
+    """Everything in one process; the LeRobot probe (if asked) runs last, alone. ``paper_train_batch`` defaults to
+    8 on a CPU (the paper spec's 64 takes minutes a step there) and to the spec's own batch on a GPU."""
+    dev = check_bench_device(device)
+    cpu = dev.type == "cpu"
     t0 = time.time()
-    log("measuring the machine's floors ...")
-    floors = measure_floors()
+    log(f"measuring the floors of {dev} ...")
+    floors = measure_floors(dev)
+    paper = load_spec("ours")
     specs: list[tuple[PolicySpec, int | None]] = [
         (load_spec("ours", "cpu"), None),
         (resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent"), None),
-        (load_spec("ours"), paper_train_batch),
+        (paper, paper_train_batch or (8 if cpu else paper.training.batch_size)),
     ]
     if quick:
         specs = specs[:1]
     timings: list[SpecTiming] = []
     for spec, train_batch in specs:
         batch = spec.training.batch_size if train_batch is None else train_batch
-        for precision in precisions_to_run(spec):
+        for precision in precisions_to_run(spec, dev):
             log(f"{spec.name} ({precision}): chunk parts, then training at batch {batch} ...")
             timings.append(bench_spec(spec, floors, precision=precision, train_batch=batch,
-                                      repeats=repeats if not quick else 3, train_repeats=3 if not quick else 2))
-        if not quick:  # the opt-in int8 head, the reduced-bytes path of CPUs without native bf16
+                                      repeats=repeats if not quick else 3, train_repeats=3 if not quick else 2,
+                                      device=dev))
+        if quick:
+            continue
+        if cpu:  # the opt-in int8 head, the reduced-bytes path of CPUs without native bf16
             log(f"{spec.name} (fp32, int8 head): chunk parts ...")
             timings.append(bench_spec(spec, floors, precision="fp32", train_batch=None, repeats=repeats,
                                       head_weights="int8"))
-            # the opt-in compiled step (`--compile`), at the precision `auto` picks; its compilation is not timed
-            chosen = precisions_to_run(spec)[0]
-            log(f"{spec.name} ({chosen}, compiled head): compiling, then chunk parts ...")
+        # the opt-in compiled step (`--compile`), at the precision `auto` picks; its compilation is not timed
+        chosen = precisions_to_run(spec, dev)[0]
+        log(f"{spec.name} ({chosen}, compiled head): compiling, then chunk parts ...")
+        timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
+                                  compiled=True, device=dev))
+        if cpu and native_int8_gemm()[0]:  # int8 copies in the graph: only on CPUs with int8 GEMM instructions
+            log(f"{spec.name} ({chosen}, compiled int8 head): compiling, then chunk parts ...")
             timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
-                                      compiled=True))
-            if native_int8_gemm()[0]:  # int8 copies in the graph: only on CPUs with int8 GEMM instructions
-                log(f"{spec.name} ({chosen}, compiled int8 head): compiling, then chunk parts ...")
-                timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
-                                          head_weights="int8", compiled=True))
-    log("simulator ...")
-    sims = sim_speed(60 if quick else 150)
+                                      head_weights="int8", compiled=True))
+    sims: list[tuple[str, float]] = []
+    if simulator:
+        log("simulator ...")
+        sims = sim_speed(60 if quick else 150)
     log("the machine's floors again ...")
-    at_start, at_end = floors, measure_floors()
+    at_start, at_end = floors, measure_floors(dev)
     floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
     for t in timings:
         t.refloor(floors)
@@ -282,9 +319,9 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
         equiv = resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent")
         log("LeRobot's DiffusionPolicy, from its own environment ...")
         try:
-            lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size))
+            lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size, str(dev)))
             if not quick:
-                interleaved = interleaved_chunks(equiv, lerobot_python, rounds, repeats, log)
+                interleaved = interleaved_chunks(equiv, lerobot_python, rounds, repeats, log, dev)
         except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
             note = f"the probe did not give a result: {exc}"
     command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"

@@ -4,10 +4,16 @@ from __future__ import annotations
 
 
 def run(args) -> int:
-    from ..benchmark.report import run_bench
+    from ..benchmark.report import check_bench_device, run_bench
+    from ..errors import SoundactError
 
+    try:
+        check_bench_device(args.device)
+    except ValueError as exc:  # before anything is measured: "soundact bench: error: --device ..."
+        raise SoundactError(str(exc)) from exc
     md = run_bench(args.out, args.csv, lerobot_python=args.lerobot, repeats=args.repeats,
                    paper_train_batch=args.paper_train_batch, quick=args.quick, rounds=args.rounds,
+                   device=args.device, simulator=not args.no_sim,
                    log=(lambda *_: None) if args.no_progress else print)
     print(md)
     return 0
@@ -20,10 +26,15 @@ def add_parser(sub) -> None:
     p.add_argument("--lerobot", metavar="PYTHON",
                    help="an interpreter with lerobot 0.4.4: runs its DiffusionPolicy at the same architecture")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (the median is reported)")
-    p.add_argument("--paper-train-batch", type=int, default=8,
-                   help="batch for the paper-size training figure (its spec's 64 takes minutes per step on a CPU)")
+    p.add_argument("--device", default="cpu",
+                   help="cpu, cuda or cuda:N: where every figure runs (the floors are that device's; the simulator "
+                        "stays on the CPU)")
+    p.add_argument("--paper-train-batch", type=int, default=None,
+                   help="batch for the paper-size training figure (default 8 on a CPU, where its spec's 64 takes "
+                        "minutes per step; the spec's own on a GPU)")
     p.add_argument("--rounds", type=int, default=3,
                    help="with --lerobot: rounds of our chunk and LeRobot's taken in turn (the speed-up's median)")
     p.add_argument("--quick", action="store_true", help="only ours@cpu, fewer repeats (a smoke run)")
+    p.add_argument("--no-sim", action="store_true", help="skip the simulator's speed (it needs MuJoCo)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
