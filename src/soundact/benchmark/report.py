@@ -39,7 +39,8 @@ LEROBOT_EQUIVALENT = {
 
 def lerobot_config(spec: PolicySpec, repeats: int, train_batch: int, device: str = "cpu") -> dict:
     o, a, h = spec.observation, spec.action, spec.head.params
-    return {"device": torch.device(device).type, "image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
+    return {"device": torch.device(device).type,
+            "image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
             "horizon": a.horizon, "n_action_steps": a.n_action_steps, "down_dims": h["down_dims"],
             "kernel_size": h["kernel_size"], "n_groups": h["n_groups"],
             "num_inference_steps": h["num_inference_steps"], "num_train_timesteps": h["num_train_timesteps"],
