@@ -1,0 +1,69 @@
+"""A trained policy's action chunk on a GPU: loaded as `soundact eval` and the runner load it, timed eagerly and
+with the compiled denoising step (`--compile`), at batch 1.
+
+    python bench/gpu/chunk_latency.py RUN_FOLDER --device cuda --out chunk.json
+
+The observation is random data of the spec's shapes (speed does not depend on what it shows). Each time waits for
+the GPU's queued kernels. Prints one JSON object and writes it to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+
+from soundact.benchmark.floors import synchronizer, timed
+from soundact.benchmark.policy_bench import _autocast, random_batch
+from soundact.checkpoint import load_policy
+from soundact.precision import inference_precision
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="a run folder or policy file written by soundact train")
+    ap.add_argument("--device", default="cuda")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--out", help="also write the JSON here")
+    a = ap.parse_args()
+    device = torch.device(a.device)
+    policy = load_policy(a.run, device)
+    choice = inference_precision(policy.spec.training.precision, device)
+    obs = random_batch(policy.spec, 1, device=device)
+
+    def chunk() -> torch.Tensor:
+        with torch.no_grad(), _autocast(choice.precision, device):
+            return policy.predict_action_chunk(obs)
+
+    eager = timed(chunk, a.repeats, warmup=3, device=device)
+    start = time.perf_counter()
+    compile_s = policy.compile_for_inference(device, choice.precision)
+    synchronizer(device)()
+    compiled = timed(chunk, a.repeats, warmup=3, device=device)
+    result = {
+        "device": str(device),
+        "name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "torch": torch.__version__,
+        "spec": policy.spec.name,
+        "precision": choice.precision,
+        "chunk_shape": list(chunk().shape),
+        "eager_ms_median": round(1e3 * statistics.median(eager), 2),
+        "eager_ms": [round(1e3 * t, 2) for t in eager],
+        "compiled": bool(getattr(policy.head, "is_compiled", False)),
+        "compile_s": round(compile_s, 1),
+        "compile_wall_s": round(time.perf_counter() - start, 1),
+        "compiled_ms_median": round(1e3 * statistics.median(compiled), 2),
+        "compiled_ms": [round(1e3 * t, 2) for t in compiled],
+    }
+    text = json.dumps(result, indent=2)
+    print(text)
+    if a.out:
+        with open(a.out, "w") as fh:
+            fh.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
