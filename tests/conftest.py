@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import os
 
-import pytest
-import torch
+# the suite runs on the CPU even on a machine with a GPU: training picks CUDA when it sees one, and its bit-for-bit
+# resume checks hold on one CPU, not across CUDA's nondeterministic kernels (SOUNDACT_TEST_CUDA=1 keeps GPUs visible)
+if not os.environ.get("SOUNDACT_TEST_CUDA"):
+    os.environ["CUDA_VISIBLE_DEVICES"] = ""
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 # the machine has two cores; one thread per test process keeps runs predictable
 torch.set_num_threads(int(os.environ.get("SOUNDACT_TEST_THREADS", "1")))

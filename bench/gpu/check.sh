@@ -20,7 +20,7 @@ else
     py=python3 device=cuda steps=300 extra_train=() extra_bench=()
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .gpu/whl/*.whl \
         || { echo "installing the carried wheels failed"; exit 1; }
-    export PYTHONPATH=/tmp/site
+    export PYTHONPATH=$PWD/src:/tmp/site  # the wheel for its entry points; the code from this tree, even if newer
 fi
 { date -u; nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.max.sm --format=csv; nproc;
   $py -c "import torch, soundact; print('torch', torch.__version__, 'cuda', torch.version.cuda, torch.cuda.is_available() and torch.cuda.get_device_name(0)); print('soundact', soundact.__version__)"; } 2>&1 | tee "$out/env.txt"

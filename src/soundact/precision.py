@@ -91,9 +91,16 @@ def native_bf16(device: str | torch.device, features: dict[str, bool] | None = N
     real flags, the oneDNN cap and a timed GEMM must agree (module docstring)."""
     device = torch.device(device)
     if device.type == "cuda":
-        ok = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-        name = torch.cuda.get_device_name(device) if torch.cuda.is_available() else "CUDA"
-        return ok, f"{name} {'supports' if ok else 'does not support'} bf16"
+        if not torch.cuda.is_available():
+            return False, "no CUDA device is available"
+        # bf16 tensor cores came with compute capability 8.0 (Ampere); torch's is_bf16_supported() also says yes
+        # where bf16 is only emulated (a V100, a T4), and it asks about the current device, not this one
+        index = device.index if device.index is not None else torch.cuda.current_device()
+        major, minor = torch.cuda.get_device_capability(index)
+        name = torch.cuda.get_device_name(index)
+        if major >= 8:
+            return True, f"{name} (sm_{major}{minor}) has bf16 tensor cores"
+        return False, f"{name} (sm_{major}{minor}) has no bf16 tensor cores (they came with sm_80): emulated"
     if device.type != "cpu":
         return False, f"no bf16 rule for device type {device.type!r}; fp32 is the safe choice"
     feats = cpu_features() if features is None else features

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 import soundact.benchmark.report as report
 from soundact.benchmark.floors import median
@@ -69,12 +70,18 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
     from helpers import TINY
     from soundact.benchmark import policy_bench
     from soundact.benchmark.floors import MachineFloors
+    from soundact.heads import diffusion_unet
     from soundact.policy import SoundActPolicy
     from soundact.specs import load_spec
 
     calls: list[tuple[str, str]] = []
-    monkeypatch.setattr(SoundActPolicy, "compile_for_inference",
-                        lambda self, device, precision=None: calls.append((str(device), precision)) or 0.0)
+
+    def compile_for_inference(self, device, precision=None):
+        calls.append((str(device), precision))
+        self.head._compiled_step = diffusion_unet._planned_step  # "compiled": the eager step, for speed
+        return 0.0
+
+    monkeypatch.setattr(SoundActPolicy, "compile_for_inference", compile_for_inference)
     floors = MachineFloors(cpu="test", capability="DEFAULT", features="", native_bf16=False, bf16_reason="test",
                            threads=1, torch="x", fp32_gflops=100.0, bf16_gflops=1.0, read_gbps=10.0, copy_gbps=10.0)
     spec = load_spec("ours", "cpu", TINY)
@@ -200,3 +207,44 @@ def test_floors_refuse_a_device_they_cannot_time():
 
     with pytest.raises(ValueError, match="CPU or a CUDA device"):
         measure_floors("meta")
+
+
+def test_a_head_that_failed_to_compile_is_not_labelled_compiled(monkeypatch, caplog):
+    from helpers import TINY
+    from soundact.benchmark import policy_bench
+    from soundact.benchmark.floors import MachineFloors
+    from soundact.specs import load_spec
+
+    def broken(*args, **kwargs):
+        def step(*a, **k):
+            raise RuntimeError("no C++ compiler")
+        return step
+
+    monkeypatch.setattr(torch, "compile", broken)
+    floors = MachineFloors(cpu="test", capability="DEFAULT", features="", native_bf16=False, bf16_reason="test",
+                           threads=1, torch="x", fp32_gflops=100.0, bf16_gflops=1.0, read_gbps=10.0, copy_gbps=10.0)
+    timing = policy_bench.bench_spec(load_spec("ours", "cpu", TINY), floors, precision="fp32", train_batch=None,
+                                     repeats=1, compiled=True)
+    assert timing.precision == "fp32, compiled head (compiling failed: ran eagerly)"
+    assert "failed" in caplog.text  # the head's own warning
+
+
+def test_a_simulator_that_cannot_run_leaves_the_other_figures(monkeypatch, tmp_path):
+    from soundact.benchmark import policy_bench
+
+    def no_mujoco(steps=150):
+        raise ImportError("No module named 'mujoco'")
+
+    monkeypatch.setattr(report, "sim_speed", no_mujoco)
+    monkeypatch.setattr(report, "measure_floors", lambda device="cpu": _floors())
+    monkeypatch.setattr(report, "bench_spec", lambda spec, floors, **kw: policy_bench.SpecTiming(spec.name, "fp32"))
+    md = report.run_bench(tmp_path / "perf.md", quick=True, log=lambda *a: None)
+    assert "Not run: ImportError: No module named 'mujoco'" in md
+    assert (tmp_path / "perf.md").read_text() == md and (tmp_path / "perf.csv").exists()
+
+
+def _floors():
+    from soundact.benchmark.floors import MachineFloors
+
+    return MachineFloors(cpu="t", capability="x", native_bf16=False, bf16_reason="t", features="", threads=2,
+                         torch="x", fp32_gflops=100.0, bf16_gflops=1.0, read_gbps=10.0, copy_gbps=10.0)

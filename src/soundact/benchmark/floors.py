@@ -147,6 +147,17 @@ def measure_floors(device: str | torch.device = "cpu") -> MachineFloors:
     )
 
 
+def tf32_note() -> str:
+    """What "fp32" means on this GPU: torch lets cuDNN's convolutions use TF32 by default (not its matmuls), so an
+    fp32 row's convolutions can run faster than the fp32 GEMM rate its floor assumes."""
+    matmul = torch.backends.cuda.matmul.allow_tf32
+    conv = torch.backends.cudnn.allow_tf32
+    note = f"TF32 in matmuls {'on' if matmul else 'off'}, in cuDNN convolutions {'on' if conv else 'off'}"
+    if conv and not matmul:
+        note += " (torch's defaults): an fp32 row's convolutions may beat the fp32 GEMM floor"
+    return note
+
+
 def _device_floors(device: torch.device) -> MachineFloors:
     from ..precision import choose_precision
 
@@ -160,7 +171,7 @@ def _device_floors(device: torch.device) -> MachineFloors:
         capability=f"CUDA sm_{major}{minor}",
         native_bf16=choice.bf16,
         bf16_reason=choice.reason,
-        features="",
+        features=tf32_note(),
         threads=torch.get_num_threads(),
         torch=f"{torch.__version__}, CUDA {torch.version.cuda}",
         fp32_gflops=gemm_gflops(torch.float32, device=device),

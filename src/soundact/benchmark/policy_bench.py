@@ -114,7 +114,9 @@ def _param_mb(module: torch.nn.Module | None, exclude: str | None = None) -> flo
 
 def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats: int = 5,
                 head_weights: str = "auto", compiled: bool = False,
-                device: str | torch.device = "cpu") -> list[PartTiming]:
+                device: str | torch.device = "cpu") -> tuple[list[PartTiming], bool]:
+    """The parts' timings, and whether the head ran compiled (False also where compiling failed and the head fell
+    back to its eager step, so that a row is never labelled compiled when it was not)."""
     device = torch.device(device)
     policy = _fitted_policy(spec, device).eval()
     _prepare_for_inference(policy, device)
@@ -167,7 +169,7 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
         mb_all = sum(p.weight_mb for p in parts if p.part != "head, one step")
         parts.append(PartTiming("chunk", total, gf_all, mb_all, sum(p.floor_ms for p in parts
                                                                     if p.part != "head, one step")))
-    return parts
+    return parts, bool(getattr(policy.head, "is_compiled", False))
 
 
 def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, batch: int,
@@ -208,8 +210,10 @@ def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train
     it would be the same."""
     weights = "" if head_weights == "auto" else f"{head_weights} "
     label = f"{precision}, compiled {weights}head" if compiled else f"{precision}, {weights}head" if weights else precision
-    out = SpecTiming(spec.name, label, chunk_parts(spec, floors, precision, repeats, head_weights, compiled, device),
-                     compute_precision=precision)
+    parts, ran_compiled = chunk_parts(spec, floors, precision, repeats, head_weights, compiled, device)
+    if compiled and not ran_compiled:
+        label += " (compiling failed: ran eagerly)"
+    out = SpecTiming(spec.name, label, parts, compute_precision=precision)
     if train_batch:
         out.train_batch = train_batch
         out.train_step_s, out.train_floor_s, out.train_gflop = train_throughput(spec, floors, precision, train_batch,

@@ -133,7 +133,8 @@ def _fmt(x: float, digits: int = 1) -> str:
 def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[str, float]],
            lerobot: dict | None, lerobot_note: str, command: str, seconds: float,
            interleaved: Interleaved | None = None,
-           measured: tuple[MachineFloors, MachineFloors] | None = None) -> tuple[str, list[dict]]:
+           measured: tuple[MachineFloors, MachineFloors] | None = None,
+           sim_note: str = "Not run (`--no-sim`).") -> tuple[str, list[dict]]:
     f = floors
     start, end = measured if measured is not None else (f, f)
 
@@ -154,7 +155,7 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "| --- | --- |",
         *([f"| CPU | {f.cpu} ({f.capability}; flags {f.features or 'none of avx2/avx512/amx'}) |"] if f.device == "cpu"
           else [f"| device | {f.device}: {f.cpu} ({f.capability}); every figure below ran on it |",
-                f"| host CPU | {f.host} |"]),
+                f"| host CPU | {f.host} |", f"| fp32 | {f.features} |"]),
         f"| bf16 | {'native' if f.native_bf16 else 'emulated'}: {f.bf16_reason} |",
         f"| threads | {f.threads} (torch {f.torch}) |",
         f"| fp32 GEMM | {seen('fp32_gflops')} GFLOP/s |",
@@ -236,7 +237,7 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
                              "part": "chunk speed-up, interleaved", "value": round(mid, 3), "unit": "x", "floor": ""})
     lines += ["", "## Simulator", ""]
     if not sims:
-        lines.append("Not run (`--no-sim`).")
+        lines.append(sim_note)
     else:
         lines += ["| configuration | steps/s | x real time (20 steps/s) |", "| --- | ---: | ---: |"]
     for label, sps in sims:
@@ -306,9 +307,14 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
                                       head_weights="int8", compiled=True))
     sims: list[tuple[str, float]] = []
+    sim_note = "Not run (`--no-sim`)."
     if simulator:
         log("simulator ...")
-        sims = sim_speed(60 if quick else 150)
+        try:
+            sims = sim_speed(60 if quick else 150)
+        except (ImportError, RuntimeError, OSError) as exc:  # no MuJoCo, no EGL: the other figures still count
+            sim_note = f"Not run: {type(exc).__name__}: {exc}"
+            log(f"the simulator could not run ({sim_note}); the report is written without it")
     log("the machine's floors again ...")
     at_start, at_end = floors, measure_floors(dev)
     floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
@@ -327,7 +333,7 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             note = f"the probe did not give a result: {exc}"
     command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
     md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved,
-                      measured=(at_start, at_end))
+                      measured=(at_start, at_end), sim_note=sim_note)
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text(md)

@@ -232,7 +232,9 @@ class DiffusionUnetHead(ActionHead):
                 f"num_inference_steps must be in [1, {self.params.num_train_timesteps}], got {num_inference_steps}"
             )
         device = cond.device
-        sched = self.make_sampler(num_inference_steps, device=device)
+        # the scheduler's timesteps and tables stay on the CPU whatever the model's device: diffusers indexes its
+        # tables with them and compares them in Python, which on a GPU would wait for the queue ~6 times a step
+        sched = self.make_sampler(num_inference_steps, device="cpu")
         x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
         if reference:
             for t in sched.timesteps:

@@ -69,6 +69,17 @@ class TrainResult:
     val_loss: float | None = None  # the last validation loss (EMA weights), None without held-out episodes
 
 
+def training_device(name: str | None, local_rank: int, distributed: bool) -> torch.device:
+    """The device a training process uses: ``name`` as given (``cuda`` with no index under torchrun becomes this
+    process's own GPU, ``cuda:LOCAL_RANK``), or by default its GPU where CUDA is available and the CPU elsewhere."""
+    if name is None:
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    dev = torch.device(name)
+    if dev.type == "cuda" and dev.index is None:
+        dev = torch.device("cuda", local_rank if distributed else torch.cuda.current_device())
+    return dev
+
+
 def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
 
@@ -252,10 +263,16 @@ class Trainer:
 
         self.rank, self.world, local_rank = _dist_info()
         self.distributed = self.world > 1
-        device = self.device_name or (f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-        self.dev = dev = torch.device(device)
+        self.dev = dev = training_device(self.device_name, local_rank, self.distributed)
+        if dev.type == "cuda":
+            # the current device is where NCCL's object collectives (the checkpoint's RNG gather) put their tensors;
+            # left at GPU 0, every rank would share it
+            torch.cuda.set_device(dev)
         if self.distributed and not torch.distributed.is_initialized():
-            torch.distributed.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+            if dev.type == "cuda":
+                torch.distributed.init_process_group(backend="nccl", device_id=dev)
+            else:
+                torch.distributed.init_process_group(backend="gloo")
         # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
         choice = choose_precision(self.spec.training.precision, dev)
         if self.rank == 0:
@@ -359,8 +376,9 @@ class Trainer:
             order = order[: self.steps_per_epoch * per_rank * world].view(self.steps_per_epoch, world, per_rank)
             mine = order[skip:, rank].reshape(-1).tolist()
             items = _EpochItems(self.dataset, mine, t.seed + rank, epoch, skip * per_rank)
+            # pinned batches copy to a GPU asynchronously (step()'s non_blocking copies)
             loader = DataLoader(items, batch_size=per_rank, shuffle=False, num_workers=self.num_workers,
-                                drop_last=True,
+                                drop_last=True, pin_memory=self.dev.type == "cuda",
                                 generator=torch.Generator().manual_seed(_mix(t.seed, rank, epoch, skip)))
             for batch in loader:
                 yield epoch, batch
