@@ -125,17 +125,16 @@ def _cuda_bf16_autocast():
 @pytest.mark.parametrize("name", ["ours", "log_mel", "mag_phase_4ch", "ours_tokens", "av_mono", "vision_only"])
 def test_the_training_forward_and_a_denoising_step_stay_on_cuda(name, monkeypatch):
     """Fake tensors carry a device and refuse to mix CPU with CUDA, the error a GPU would raise. The augmentations
-    (which draw their randomness on the host on purpose) and the two checks that read values are left out."""
+    (which draw their randomness on the host on purpose) and the finite check, which reads a value, are left out."""
     from torch._subclasses.fake_tensor import FakeTensorMode
 
     import soundact.policy as policy_mod
-    from soundact.normalizer import Normalizer
 
     monkeypatch.setattr(policy_mod, "all_finite", lambda t: True)  # a fake tensor has no values to check
-    monkeypatch.setattr(Normalizer, "is_fitted", property(lambda self: True))
     spec = tiny_spec(name)
     torch.manual_seed(0)
     policy = policy_mod.SoundActPolicy(spec)
+    policy.normalizer.fit({"state": torch.randn(8, spec.observation.state_dim), "action": torch.randn(8, spec.action.dim)})
     policy.audio_augment = torch.nn.ModuleList()
     policy.vision_augment = torch.nn.ModuleList()
     o, a = spec.observation, spec.action
@@ -165,7 +164,6 @@ def test_the_fake_cuda_forward_catches_a_tensor_left_on_the_cpu(monkeypatch):
     from soundact.normalizer import Normalizer
 
     monkeypatch.setattr(policy_mod, "all_finite", lambda t: True)
-    monkeypatch.setattr(Normalizer, "is_fitted", property(lambda self: True))
     real = Normalizer.normalize
 
     def stray(self, key, x):
@@ -173,6 +171,7 @@ def test_the_fake_cuda_forward_catches_a_tensor_left_on_the_cpu(monkeypatch):
     monkeypatch.setattr(Normalizer, "normalize", stray)
     spec = tiny_spec("ours")
     policy = policy_mod.SoundActPolicy(spec)
+    policy.normalizer.fit({"state": torch.randn(8, spec.observation.state_dim), "action": torch.randn(8, spec.action.dim)})
     policy.audio_augment = torch.nn.ModuleList()
     policy.vision_augment = torch.nn.ModuleList()
     o, a = spec.observation, spec.action

@@ -47,6 +47,8 @@ class Normalizer(nn.Module):
         self.dims = {k: int(v) for k, v in dims.items()}
         self.eps = float(eps)
         self.register_buffer("fitted", torch.tensor(False))
+        # the buffer's value kept on the host too: reading a GPU buffer waits for the device's queue, at every call
+        self._fitted_host = False
 
     @classmethod
     def from_specs(cls, observation: Any, action: Any) -> Normalizer:
@@ -55,7 +57,11 @@ class Normalizer(nn.Module):
 
     @property
     def is_fitted(self) -> bool:
-        return bool(self.fitted.item())
+        return self._fitted_host
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._fitted_host = bool(self.fitted.item())  # once per load, not once per call
 
     # -------------------------------------------------------------------------------------------
     def fit(self, data: Any) -> Normalizer:
@@ -82,6 +88,7 @@ class Normalizer(nn.Module):
             getattr(self, f"{key}_min").copy_(lo)
             getattr(self, f"{key}_max").copy_(hi)
         self.fitted.fill_(True)
+        self._fitted_host = True
         return self
 
     @staticmethod

@@ -110,3 +110,19 @@ def test_fitted_data_lands_in_range_and_round_trips(x):
     assert torch.all(y[:, ~torch.from_numpy(flat)].abs() <= 1 + 1e-5)
     assert torch.all(y[:, torch.from_numpy(flat)].abs() <= 1e-4)
     torch.testing.assert_close(n.unnormalize("action", y), torch.from_numpy(x), atol=1e-3, rtol=1e-5)
+
+
+def test_normalising_reads_no_value_back_from_the_device(monkeypatch):
+    """On a GPU, reading a buffer's value (.item()) waits for the device's queue: the fitted flag is kept on the
+    host, set by fit() and by loading a state dict, so normalize/unnormalize never read one."""
+    n, state, _ = fitted()
+    fresh = Normalizer({"state": n.dims["state"], "action": n.dims["action"]})
+    fresh.load_state_dict(n.state_dict())
+
+    def no_reads(self):
+        raise AssertionError("a value was read back from a tensor")
+
+    monkeypatch.setattr(torch.Tensor, "item", no_reads)
+    for norm in (n, fresh):
+        x = norm.normalize("state", torch.as_tensor(state[:4], dtype=torch.float32))
+        norm.unnormalize("state", x)
