@@ -24,7 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from compiled_head import SPECS, _head, _spec  # noqa: E402  (a sibling script: the same specs and heads)
 from soundact.benchmark.floors import cpu_label, timed  # noqa: E402
-from soundact.benchmark.policy_bench import _autocast, precisions_to_run  # noqa: E402
+from soundact.benchmark.policy_bench import autocast_for, precisions_to_run  # noqa: E402
 from soundact.precision import native_int8_gemm  # noqa: E402
 
 
@@ -40,7 +40,7 @@ def variants(label: str, precision: str) -> tuple[dict, torch.Tensor, torch.Tens
         h = copy.deepcopy(head)
         h.cpu_weights = weights
         if compiled:
-            with _autocast(precision):
+            with autocast_for(precision):
                 h.compile_denoiser()
         name = ("compiled" if compiled else "eager") + (", int8 copies" if weights == "int8" else ", bf16 copies")
         heads[name] = h
@@ -73,7 +73,7 @@ def main() -> None:
         heads, cond, reference = variants(label, precision)
         times: dict[str, list[float]] = {name: [] for name in heads}
         diffs = {}
-        with torch.no_grad(), _autocast(precision):
+        with torch.no_grad(), autocast_for(precision):
             for name, h in heads.items():
                 out = h.sample(cond, generator=torch.Generator().manual_seed(0))
                 diffs[name] = float((out - reference).abs().max())

@@ -23,7 +23,7 @@ import torch
 from diffusers.training_utils import EMAModel
 
 from soundact.benchmark.floors import cpu_label
-from soundact.benchmark.policy_bench import _autocast, _fitted_policy, precisions_to_run, random_batch
+from soundact.benchmark.policy_bench import autocast_for, fitted_policy, precisions_to_run, random_batch
 from soundact.encoders.audio import stft_magnitude
 from soundact.specs import load_spec
 from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
@@ -32,7 +32,7 @@ AUDIO_AND_VISION = ("resnet18", "stft_magnitude")  # the ResNets of `ours` under
 
 
 def make_step(spec, precision: str, fast: bool):
-    policy = _fitted_policy(spec).train()
+    policy = fitted_policy(spec).train()
     policy.warm_up_augmentations()  # time the steady state, not the noise bank's filling
     params = [p for p in policy.parameters() if p.requires_grad]
     t = spec.training
@@ -46,7 +46,7 @@ def make_step(spec, precision: str, fast: bool):
     data = random_batch(spec, t.batch_size, with_action=True)
 
     def step() -> None:
-        with _autocast(precision):
+        with autocast_for(precision):
             loss = policy.compute_loss(data)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -6,7 +6,7 @@ import os
 
 # the suite runs on the CPU even on a machine with a GPU: training picks CUDA when it sees one, and its bit-for-bit
 # resume checks hold on one CPU, not across CUDA's nondeterministic kernels (SOUNDACT_TEST_CUDA=1 keeps GPUs visible)
-if not os.environ.get("SOUNDACT_TEST_CUDA"):
+if os.environ.get("SOUNDACT_TEST_CUDA") != "1":
     os.environ["CUDA_VISIBLE_DEVICES"] = ""
 
 import pytest  # noqa: E402

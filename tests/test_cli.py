@@ -93,7 +93,8 @@ def test_head_weights_flag_reaches_the_head(tmp_path):
         policy.set_head_weights("int4")
     from soundact.cli import CliError
 
-    with pytest.raises(CliError, match="--head-weights fp32 chooses the head's weight copies on a CPU"):
-        apply_inference_flags(policy, argparse.Namespace(compile=False, head_weights="fp32", device="cuda",
+    policy.set_head_weights("auto")
+    with pytest.raises(CliError, match="--head-weights int8 is a CPU path"):
+        apply_inference_flags(policy, argparse.Namespace(compile=False, head_weights="int8", device="cuda",
                                                          precision=None))
-    assert policy.head.cpu_weights == "int8"  # refused before anything changed
+    assert policy.head.cpu_weights == "auto"  # refused before anything changed

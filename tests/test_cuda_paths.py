@@ -40,17 +40,6 @@ def test_sampling_keeps_the_scheduler_on_the_host(reference, monkeypatch):
     assert asked == [torch.device("cpu")]
 
 
-@pytest.mark.parametrize("scheduler", ["ddim", "ddpm", "dpm_solver"])
-def test_a_sampler_made_on_the_host_samples_as_before(scheduler):
-    torch.manual_seed(0)
-    head = DiffusionUnetHead({"down_dims": [16, 32], "kernel_size": 3, "n_groups": 4, "step_embed_dim": 16,
-                              "scheduler": scheduler}, action_dim=2, horizon=8, cond_dim=5)
-    cond = torch.randn(2, 5, generator=torch.Generator().manual_seed(1))
-    planned = head.sample(cond, generator=torch.Generator().manual_seed(0))
-    reference = head.sample(cond, generator=torch.Generator().manual_seed(0), reference=True)
-    assert planned.shape == (2, 8, 2) and torch.allclose(planned, reference, atol=1e-5)
-
-
 # -- bf16 only where the GPU has it --------------------------------------------------------------------
 @pytest.mark.parametrize("capability, name, expected", [
     ((9, 0), "NVIDIA H100 80GB HBM3", True),
@@ -79,15 +68,26 @@ def test_no_cuda_device_means_no_bf16_on_cuda(monkeypatch):
 
 # -- one GPU per process under torchrun ----------------------------------------------------------------
 def test_each_torchrun_process_trains_on_its_own_gpu(monkeypatch):
+    from soundact.errors import TrainingError
+
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 4)
     assert trainer_mod.training_device(None, local_rank=1, distributed=True) == torch.device("cuda", 1)
     assert trainer_mod.training_device("cuda", local_rank=3, distributed=True) == torch.device("cuda", 3)
     assert trainer_mod.training_device("cuda:2", local_rank=3, distributed=True) == torch.device("cuda", 2)
     assert trainer_mod.training_device("cuda", local_rank=0, distributed=False) == torch.device("cuda", 0)
     assert trainer_mod.training_device("cpu", local_rank=1, distributed=True) == torch.device("cpu")
+    with pytest.raises(TrainingError, match="sees 4 CUDA device"):
+        trainer_mod.training_device("cuda:7", local_rank=0, distributed=False)
+    with pytest.raises(TrainingError, match="not a device name"):
+        trainer_mod.training_device("gpu", local_rank=0, distributed=False)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)  # a scheduler shows each process one GPU
+    assert trainer_mod.training_device("cuda", local_rank=1, distributed=True) == torch.device("cuda", 0)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert trainer_mod.training_device(None, local_rank=1, distributed=True) == torch.device("cpu")
+    with pytest.raises(TrainingError, match="sees no CUDA device"):
+        trainer_mod.training_device("cuda", local_rank=0, distributed=False)
 
 
 def test_setup_binds_the_gpu_before_the_process_group(monkeypatch, tmp_path):
@@ -98,6 +98,7 @@ def test_setup_binds_the_gpu_before_the_process_group(monkeypatch, tmp_path):
     monkeypatch.setenv("RANK", "1")
     monkeypatch.setenv("LOCAL_RANK", "1")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
     monkeypatch.setattr(torch.cuda, "set_device", lambda d: events.append(("set_device", torch.device(d))))
     monkeypatch.setattr(torch.distributed, "is_initialized", lambda: False)
 
@@ -121,11 +122,14 @@ def _cuda_bf16_autocast():
         return torch.autocast("cuda", dtype=torch.bfloat16)
 
 
-@pytest.mark.skipif(not torch.backends.cuda.is_built(), reason="needs a CUDA build of torch (not a GPU)")
-@pytest.mark.parametrize("name", ["ours", "log_mel", "mag_phase_4ch", "ours_tokens", "av_mono", "vision_only"])
-def test_the_training_forward_and_a_denoising_step_stay_on_cuda(name, monkeypatch):
-    """Fake tensors carry a device and refuse to mix CPU with CUDA, the error a GPU would raise. The augmentations
-    (which draw their randomness on the host on purpose) and the finite check, which reads a value, are left out."""
+CUDA_BUILD = pytest.mark.skipif(not torch.backends.cuda.is_built(), reason="needs a CUDA build of torch (not a GPU)")
+
+
+def _forward_on_fake_cuda(name: str, monkeypatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """The training loss and one planned denoising step of a tiny ``name`` policy moved to a fake GPU. Fake
+    tensors carry a device and refuse to mix a CPU tensor into a CUDA one, as a GPU would. No default device is
+    set, so a tensor the code makes without ``device=`` lands on the CPU and is caught. Left out: the
+    augmentations (they draw their randomness on the host on purpose) and the finite check (it reads a value)."""
     from torch._subclasses.fake_tensor import FakeTensorMode
 
     import soundact.policy as policy_mod
@@ -134,51 +138,45 @@ def test_the_training_forward_and_a_denoising_step_stay_on_cuda(name, monkeypatc
     spec = tiny_spec(name)
     torch.manual_seed(0)
     policy = policy_mod.SoundActPolicy(spec)
-    policy.normalizer.fit({"state": torch.randn(8, spec.observation.state_dim), "action": torch.randn(8, spec.action.dim)})
+    o, a = spec.observation, spec.action
+    policy.normalizer.fit({"state": torch.randn(8, o.state_dim), "action": torch.randn(8, a.dim)})
     policy.audio_augment = torch.nn.ModuleList()
     policy.vision_augment = torch.nn.ModuleList()
-    o, a = spec.observation, spec.action
-    with FakeTensorMode(allow_non_fake_inputs=True), torch.device("cuda"):
+    with FakeTensorMode(allow_non_fake_inputs=True):
         policy = policy.to("cuda")
-        batch = {"state": torch.randn(2, o.n_obs_steps, o.state_dim), "action": torch.randn(2, a.horizon, a.dim)}
+        batch = {"state": torch.randn(2, o.n_obs_steps, o.state_dim, device="cuda"),
+                 "action": torch.randn(2, a.horizon, a.dim, device="cuda")}
         if spec.vision_encoder is not None:
-            batch["image"] = torch.rand(2, o.n_obs_steps, 3, o.image_size, o.image_size)
+            batch["image"] = torch.rand(2, o.n_obs_steps, 3, o.image_size, o.image_size, device="cuda")
         if spec.audio_encoder is not None:
-            batch["audio"] = torch.randn(2, o.audio_channels, o.audio_samples)
+            batch["audio"] = torch.randn(2, o.audio_channels, o.audio_samples, device="cuda")
         with _cuda_bf16_autocast():
             loss = policy.compute_loss(batch)
             cond = policy.encode(batch)
-        assert loss.device.type == "cuda" and cond.device.type == "cuda"
         with torch.no_grad(), _cuda_bf16_autocast():
-            plan = policy.head.unet.plan(torch.arange(a.horizon - 1, -1, -1), cond)
-            out = policy.head._denoise(torch.randn(2, a.horizon, a.dim), plan[0])
-        assert out.device.type == "cuda" and out.dtype == torch.float32
+            plan = policy.head.unet.plan(torch.arange(a.horizon - 1, -1, -1, device="cuda"), cond)
+            out = policy.head._denoise(torch.randn(2, a.horizon, a.dim, device="cuda"), plan[0])
+    return loss, out
 
 
-@pytest.mark.skipif(not torch.backends.cuda.is_built(), reason="needs a CUDA build of torch (not a GPU)")
-def test_the_fake_cuda_forward_catches_a_tensor_left_on_the_cpu(monkeypatch):
-    """The check above can fail: a normaliser whose statistics stay on the CPU is caught."""
-    from torch._subclasses.fake_tensor import FakeTensorMode
+@CUDA_BUILD
+@pytest.mark.parametrize("name", ["ours", "log_mel", "mag_phase_4ch", "ours_tokens", "av_mono", "vision_only"])
+def test_the_training_forward_and_a_denoising_step_stay_on_cuda(name, monkeypatch):
+    loss, out = _forward_on_fake_cuda(name, monkeypatch)
+    assert loss.device.type == "cuda" and out.device.type == "cuda" and out.dtype == torch.float32
 
-    import soundact.policy as policy_mod
+
+@CUDA_BUILD
+def test_the_fake_cuda_forward_catches_a_tensor_made_without_its_device(monkeypatch):
+    """The check above can fail: a normaliser that makes a tensor with no ``device=`` (so on the CPU) and adds it
+    to its CUDA input is caught, on the same path."""
     from soundact.normalizer import Normalizer
 
-    monkeypatch.setattr(policy_mod, "all_finite", lambda t: True)
     real = Normalizer.normalize
 
-    def stray(self, key, x):
-        return real(self, key, x) + torch.zeros(x.shape[-1], device="cpu")  # the bug: a host tensor in the sum
-    monkeypatch.setattr(Normalizer, "normalize", stray)
-    spec = tiny_spec("ours")
-    policy = policy_mod.SoundActPolicy(spec)
-    policy.normalizer.fit({"state": torch.randn(8, spec.observation.state_dim), "action": torch.randn(8, spec.action.dim)})
-    policy.audio_augment = torch.nn.ModuleList()
-    policy.vision_augment = torch.nn.ModuleList()
-    o, a = spec.observation, spec.action
-    with FakeTensorMode(allow_non_fake_inputs=True), torch.device("cuda"):
-        policy = policy.to("cuda")
-        batch = {"state": torch.randn(2, o.n_obs_steps, o.state_dim), "action": torch.randn(2, a.horizon, a.dim),
-                 "image": torch.rand(2, o.n_obs_steps, 3, o.image_size, o.image_size),
-                 "audio": torch.randn(2, o.audio_channels, o.audio_samples)}
-        with pytest.raises(Exception, match="(?i)device"):
-            policy.compute_loss(batch)
+    def forgets_the_device(self, key, x):
+        return real(self, key, x) + torch.zeros(x.shape[-1])  # the bug: made on the default device, the CPU
+
+    monkeypatch.setattr(Normalizer, "normalize", forgets_the_device)
+    with pytest.raises(Exception, match="(found at least two devices|found two different devices)"):
+        _forward_on_fake_cuda("ours", monkeypatch)

@@ -18,11 +18,15 @@ for n in 1 2014 2_17 2_24 2_27 2_28 2_31 2_34; do
 done
 "$py" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp "${platforms[@]}" \
     -d .gpu/whl annotated-types==0.8.0 diffusers==0.43.0 donfig==0.8.1.post1 google-crc32c==1.9.1 \
-    importlib-metadata==10.2.0 numcodecs==0.16.6 pydantic==2.14.4 pydantic-core==2.50.5 typing-inspection==0.4.5 \
+    numcodecs==0.16.6 pydantic==2.14.4 pydantic-core==2.50.5 typing-inspection==0.4.5 typing-extensions==4.16.0 \
     soundfile==0.14.0 cffi==2.1.1 pycparser==3.12 zarr==3.1.6
-if [ ! -d .gpu/episodes ]; then
-    MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/soundact sim collect --out .gpu/episodes --episodes 8 --image-size 224 \
-        --no-progress
+# (typing-extensions: pydantic-core needs a newer one than the image may have; importlib-metadata, which diffusers
+# declares, is left out: on Python 3.12 diffusers uses the standard library's)
+if [ ! -d .gpu/episodes ]; then  # collected aside and moved, so an interrupted collect is never taken for a whole one
+    rm -rf .gpu/episodes.partial
+    MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/soundact sim collect --out .gpu/episodes.partial --episodes 8 \
+        --image-size 224 --no-progress
+    mv .gpu/episodes.partial .gpu/episodes
 fi
 du -sh .gpu/whl .gpu/episodes
 echo "ready: run bash bench/gpu/check.sh on the GPU machine with .gpu carried (64 MiB at most travel)"

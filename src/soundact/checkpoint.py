@@ -135,15 +135,14 @@ def _check_finite(tensors: dict[str, torch.Tensor], where: str) -> None:
 def load_policy(path: str | Path, device: str | torch.device = "cpu"):
     """Rebuild a policy from a checkpoint file (or a run folder holding ``model.safetensors``)."""
     from .encoders.weights import pretrained_weights_replaced
-    from .policy import SoundActPolicy, prepare_for_cpu_inference
+    from .policy import SoundActPolicy, prepare_for_inference
 
     spec, tensors, _ = read_policy_file(path)
     with pretrained_weights_replaced():  # the checkpoint holds every weight: its spec's CLIP file is not needed
         policy = SoundActPolicy(spec)
     load_state_strict(policy, tensors, str(path))
     policy = policy.to(device).eval()
-    if torch.device(device).type == "cpu":
-        prepare_for_cpu_inference(policy)  # channels-last ResNets where they are faster
+    prepare_for_inference(policy, device)  # on a CPU, channels-last ResNets where they are faster
     return policy
 
 

@@ -57,11 +57,17 @@ class Normalizer(nn.Module):
 
     @property
     def is_fitted(self) -> bool:
-        return self._fitted_host
+        return getattr(self, "_fitted_host", False)
 
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        self._fitted_host = bool(self.fitted.item())  # once per load, not once per call
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs) -> None:
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+        loaded = state_dict.get(prefix + "fitted")
+        # the flag follows the flag loaded into the buffer (read from the given tensor, usually on the host, so a GPU
+        # is not waited for); a state without it, or whose flag could not load or holds no value (meta), keeps it
+        if isinstance(loaded, torch.Tensor) and loaded.shape == self.fitted.shape and not loaded.is_meta:
+            self._fitted_host = bool(loaded.item())
 
     # -------------------------------------------------------------------------------------------
     def fit(self, data: Any) -> Normalizer:

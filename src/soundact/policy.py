@@ -239,6 +239,13 @@ def prepare_for_cpu_inference(policy: SoundActPolicy) -> None:
         policy.channels_last_encoders()
 
 
+def prepare_for_inference(policy: SoundActPolicy, device: str | torch.device) -> None:
+    """What ``load_policy`` does to a policy that will run on ``device``: :func:`prepare_for_cpu_inference` on a
+    CPU; nothing elsewhere."""
+    if torch.device(device).type == "cpu":
+        prepare_for_cpu_inference(policy)
+
+
 def prepare_for_cpu_training(policy: SoundActPolicy, bf16: bool) -> bool:
     """What the trainer does to a policy that trains on this CPU: channels-last ResNet encoders in fp32 on x86
     CPUs, where they trained faster (the CPU profile 1.0x on a 2-core Xeon with AMX and 1.10x on that Xeon held to

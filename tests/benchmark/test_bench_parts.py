@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import soundact.benchmark.report as report
+from soundact.benchmark import lerobot_probe
 from soundact.benchmark.floors import median
 from soundact.benchmark.policy_bench import PartTiming
 from soundact.specs import resolve_spec
@@ -28,6 +29,7 @@ def _probe(config) -> subprocess.CompletedProcess:
     ('{"horizon": "x"}', "horizon"),
     ("not json", "JSON"),
     ('{"device": "tpu"}', "device"),
+    ('{"device": "cuda:x"}', "cuda:N"),
 ])
 def test_the_probe_refuses_a_bad_config(config, fragment):
     out = _probe(config)
@@ -54,10 +56,9 @@ def test_the_lerobot_config_mirrors_the_equivalent_spec():
     assert cfg["state_dim"] == cfg["action_dim"] == 7
     assert cfg["num_inference_steps"] == spec.head.params["num_inference_steps"] == 16
     assert cfg["device"] == "cpu"
-    assert report.lerobot_config(spec, repeats=3, train_batch=64, device="cuda:0")["device"] == "cuda"
+    assert report.lerobot_config(spec, repeats=3, train_batch=64, device="cuda:1")["device"] == "cuda:1"
     json.dumps(cfg)  # it crosses a process boundary as JSON
-    probe = __import__("soundact.benchmark.lerobot_probe", fromlist=["FIELDS"])
-    assert set(cfg) <= set(probe.FIELDS)  # every key the bench sends is one the probe accepts
+    assert set(cfg) <= set(lerobot_probe.FIELDS)  # every key the bench sends is one the probe accepts
 
 
 def test_floor_ratio_and_median():
@@ -115,7 +116,7 @@ def test_the_interleaved_rounds_give_the_median_ratio_and_its_range():
 
 
 def test_the_probe_measures_only_the_chunk_when_asked():
-    cfg = __import__("soundact.benchmark.lerobot_probe", fromlist=["parse_config"]).parse_config('{"train_batch": 0}')
+    cfg = lerobot_probe.parse_config('{"train_batch": 0}')
     assert cfg["train_batch"] == 0
 
 
@@ -157,8 +158,6 @@ def test_the_bench_refuses_a_device_it_cannot_measure(device, fragment):
 
 
 def test_the_bench_says_when_there_is_no_cuda(capsys):
-    import torch
-
     from soundact.cli import main
 
     if torch.cuda.is_available():
@@ -185,13 +184,14 @@ def test_a_device_report_names_the_device_and_its_host():
     gpu = MachineFloors(cpu="NVIDIA H100 80GB HBM3", capability="CUDA sm_90", native_bf16=True, bf16_reason="t",
                         features="", threads=16, torch="x", fp32_gflops=5e4, bf16_gflops=7e5, read_gbps=3e3,
                         copy_gbps=3e3, device="cuda:0", host="AMD EPYC")
-    md, _ = report.render(gpu, [], [], None, "not run", "soundact bench --device cuda", 1.0)
+    md, _ = report.render(gpu, [], [], None, "not run", "soundact bench --device cuda", 1.0,
+                          sim_note="Not run (`--no-sim`).")
     assert "| device | cuda:0: NVIDIA H100 80GB HBM3 (CUDA sm_90)" in md and "| host CPU | AMD EPYC |" in md
     assert "| CPU |" not in md
     assert "Not run (`--no-sim`)" in md  # no simulator rows: the section says why it is empty
 
 
-def test_the_random_batch_is_the_same_numbers_on_every_device():
+def test_the_random_batch_lands_on_the_device_asked_for_with_its_shapes():
     from helpers import TINY
     from soundact.benchmark.policy_bench import random_batch
     from soundact.specs import load_spec

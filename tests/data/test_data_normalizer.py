@@ -126,3 +126,30 @@ def test_normalising_reads_no_value_back_from_the_device(monkeypatch):
     for norm in (n, fresh):
         x = norm.normalize("state", torch.as_tensor(state[:4], dtype=torch.float32))
         norm.unnormalize("state", x)
+
+
+def test_the_fitted_flag_follows_every_kind_of_load():
+    n, _, _ = fitted()
+    unfitted = Normalizer({"state": n.dims["state"], "action": n.dims["action"]})
+    target = Normalizer({"state": n.dims["state"], "action": n.dims["action"]})
+    target.load_state_dict(n.state_dict())
+    assert target.is_fitted
+    target.load_state_dict(unfitted.state_dict())  # an unfitted state over a fitted one
+    assert not target.is_fitted
+    target.load_state_dict({k: v.clone() for k, v in n.state_dict().items()}, assign=True)
+    assert target.is_fitted
+    partial = {k: v for k, v in unfitted.state_dict().items() if k != "fitted"}
+    target.load_state_dict(partial, strict=False)  # no flag in it: the flag stays
+    assert target.is_fitted
+    bad_flag = {**n.state_dict(), "fitted": torch.tensor([False, False])}
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        target.load_state_dict(bad_flag)
+    assert target.is_fitted and bool(target.fitted)  # a flag that could not load changed nothing
+    wrong = {**unfitted.state_dict(), "state_min": torch.zeros(n.dims["state"] + 1)}
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        target.load_state_dict(wrong)
+    assert target.is_fitted == bool(target.fitted) is False  # torch loads the other keys: the flag says so too
+    with torch.device("meta"):
+        meta = Normalizer({"state": n.dims["state"], "action": n.dims["action"]})
+    meta.load_state_dict(n.state_dict(), assign=True)
+    assert meta.is_fitted

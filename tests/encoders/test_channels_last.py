@@ -6,13 +6,13 @@ import torch
 from torch import nn
 
 from helpers import tiny_spec
-from soundact.benchmark.policy_bench import _fitted_policy, random_batch
+from soundact.benchmark.policy_bench import fitted_policy, random_batch
 from soundact.checkpoint import load_policy, save_policy
 from soundact.specs import load_spec
 
 
 def _fitted(spec):
-    return _fitted_policy(spec).eval()
+    return fitted_policy(spec).eval()
 
 
 def _conv_layouts(module: nn.Module) -> set[bool]:

@@ -8,7 +8,7 @@ Runs inside LeRobot's own environment (it pins its own torch), so it must not im
 Every config key has the default of the issue's side-by-side measurement (ResNet-18 GroupNorm at 212 px, 2
 observation steps, UNet 256/512/1024 k5 g8, DDIM 16 of 100, 7-d state and action, batch 64), so ``--config '{}'``
 is the full run. The policy is built at random init (no hub, no pretrained backbone) and measured on ``device``
-(``cpu``, the default, or ``cuda``) in fp32 under ``torch.set_num_threads(threads)``:
+(``cpu``, the default, ``cuda`` or ``cuda:N``) in fp32 under ``torch.set_num_threads(threads)``:
 
 - one action chunk at batch 1: LeRobot's preprocessor (mean/std normalisation), ``DiffusionModel.generate_actions``
   (what ``predict_action_chunk`` calls once the observation queue is stacked) and the postprocessor; also its two
@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import importlib.metadata
 import json
+import re
 import statistics
 import sys
 import time
@@ -84,8 +85,8 @@ def parse_config(text: str) -> dict:
     for key, (default, kind) in FIELDS.items():
         v = raw.get(key, default)
         if kind == "device":
-            if v not in ("cpu", "cuda"):
-                raise ProbeError(f"--config field '{key}': expected \"cpu\" or \"cuda\", got {v!r}", 2)
+            if not isinstance(v, str) or not (v in ("cpu", "cuda") or re.fullmatch(r"cuda:\d+", v)):
+                raise ProbeError(f"--config field '{key}': expected \"cpu\", \"cuda\" or \"cuda:N\", got {v!r}", 2)
         elif kind == "int_list":
             if not isinstance(v, list) or not v or not all(_is_int(d) and d > 0 for d in v):
                 raise ProbeError(f"--config field '{key}': expected a non-empty list of positive ints, got {v!r}", 2)
@@ -195,7 +196,8 @@ def measure(lr: dict, cfg: dict) -> dict:
     with contextlib.suppress(RuntimeError):  # only settable before the first parallel region
         torch.set_num_interop_threads(1)
     config, policy, pre, post = build(lr, cfg)
-    sync = (lambda: torch.cuda.synchronize()) if cfg["device"] == "cuda" else (lambda: None)
+    on_gpu = cfg["device"].startswith("cuda")
+    sync = (lambda: torch.cuda.synchronize(cfg["device"])) if on_gpu else (lambda: None)
     img, st, act, imgs = lr["OBS_IMAGE"], lr["OBS_STATE"], lr["ACTION"], lr["OBS_IMAGES"]
     s, t, reps, warm = cfg["image_size"], cfg["n_obs_steps"], cfg["repeats"], cfg["warmup"]
     g = torch.Generator().manual_seed(0)
@@ -255,8 +257,11 @@ def measure(lr: dict, cfg: dict) -> dict:
     opt = torch.optim.AdamW(params, lr=config.optimizer_lr, betas=tuple(config.optimizer_betas),
                             eps=config.optimizer_eps, weight_decay=config.optimizer_weight_decay)
 
+    # on a GPU the batch is moved there once, outside the timed steps, as soundact's side starts on the device
+    moved = pre(data) if on_gpu else None
+
     def train_step():
-        loss, _ = policy.forward(pre(data))
+        loss, _ = policy.forward(moved if moved is not None else pre(data))
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()

@@ -15,7 +15,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from ..heads.cpu_weights import weight_bytes
 from ..heads.diffusion_unet import DiffusionUnetHead
-from ..policy import SoundActPolicy, prepare_for_cpu_inference, prepare_for_cpu_training
+from ..policy import SoundActPolicy, prepare_for_cpu_training, prepare_for_inference
 from ..precision import choose_precision
 from ..specs import PolicySpec
 from .floors import MachineFloors, median, timed
@@ -58,7 +58,7 @@ class SpecTiming:
             self.train_floor_s = self.train_gflop / floors.peak_gflops(self.compute_precision)
 
 
-def _autocast(precision: str, device: str | torch.device = "cpu"):
+def autocast_for(precision: str, device: str | torch.device = "cpu"):
     if precision != "bf16":
         return contextlib.nullcontext()
     return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
@@ -79,17 +79,12 @@ def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: 
     return {k: v.to(device) for k, v in out.items()}  # drawn on the CPU, so every device sees the same numbers
 
 
-def _fitted_policy(spec: PolicySpec, device: str | torch.device = "cpu") -> SoundActPolicy:
+def fitted_policy(spec: PolicySpec, device: str | torch.device = "cpu") -> SoundActPolicy:
     torch.manual_seed(0)
     policy = SoundActPolicy(spec)
     o, a = spec.observation, spec.action
     policy.normalizer.fit({"state": torch.randn(64, o.state_dim), "action": torch.randn(64, a.dim)})
     return policy.to(device)
-
-
-def _prepare_for_inference(policy: SoundActPolicy, device: torch.device) -> None:
-    if device.type == "cpu":
-        prepare_for_cpu_inference(policy)  # as load_policy prepares a policy for CPU inference
 
 
 def _flops(fn) -> float:
@@ -118,8 +113,8 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
     """The parts' timings, and whether the head ran compiled (False also where compiling failed and the head fell
     back to its eager step, so that a row is never labelled compiled when it was not)."""
     device = torch.device(device)
-    policy = _fitted_policy(spec, device).eval()
-    _prepare_for_inference(policy, device)
+    policy = fitted_policy(spec, device).eval()
+    prepare_for_inference(policy, device)  # as load_policy does
     policy.set_head_weights(head_weights)
     if compiled:  # the opt-in of `soundact eval/run --compile`, warmed up (compiled) before anything is timed
         policy.compile_for_inference(device, precision)
@@ -133,7 +128,7 @@ def chunk_parts(spec: PolicySpec, floors: MachineFloors, precision: str, repeats
         return 1e3 * median(timed(run, repeats, device=device))
 
     parts: list[PartTiming] = []
-    with torch.no_grad(), _autocast(precision, device):
+    with torch.no_grad(), autocast_for(precision, device):
         tokens = []
         vision, audio = policy.vision, policy.audio  # bound here, so the lambdas see them checked
         if vision is not None:
@@ -179,7 +174,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     from ..train.trainer import clip_gradients, make_ema, make_optimizer
 
     device = torch.device(device)
-    policy = _fitted_policy(spec, device).train()
+    policy = fitted_policy(spec, device).train()
     if device.type == "cpu":
         prepare_for_cpu_training(policy, precision == "bf16")  # as the trainer lays it out
     policy.warm_up_augmentations()  # the timed steps measure the steady state, not the noise bank's filling
@@ -188,7 +183,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     data = random_batch(spec, batch, with_action=True, device=device)
 
     def step() -> None:
-        with _autocast(precision, device):
+        with autocast_for(precision, device):
             loss = policy.compute_loss(data)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -196,7 +191,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
         opt.step()
         ema.step(params)
 
-    with _autocast(precision, device):
+    with autocast_for(precision, device):
         fwd_gflop = _flops(lambda: policy.compute_loss(data))
     floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
     return median(timed(step, repeats, device=device)), floor, 3 * fwd_gflop

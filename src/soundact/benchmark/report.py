@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
@@ -39,7 +40,7 @@ LEROBOT_EQUIVALENT = {
 
 def lerobot_config(spec: PolicySpec, repeats: int, train_batch: int, device: str = "cpu") -> dict:
     o, a, h = spec.observation, spec.action, spec.head.params
-    return {"device": torch.device(device).type,
+    return {"device": str(torch.device(device)),
             "image_size": o.image_size, "n_obs_steps": o.n_obs_steps, "state_dim": o.state_dim, "action_dim": a.dim,
             "horizon": a.horizon, "n_action_steps": a.n_action_steps, "down_dims": h["down_dims"],
             "kernel_size": h["kernel_size"], "n_groups": h["n_groups"],
@@ -77,14 +78,14 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
     median of the rounds' ratios with their range."""
     import copy
 
-    from ..policy import SoundActPolicy
+    from ..policy import SoundActPolicy, prepare_for_inference
     from .floors import timed
-    from .policy_bench import _autocast, _fitted_policy, _prepare_for_inference, random_batch
+    from .policy_bench import autocast_for, fitted_policy, random_batch
 
     device = torch.device(device)
     cpu = device.type == "cpu"
-    base = _fitted_policy(spec, device).eval()
-    _prepare_for_inference(base, device)
+    base = fitted_policy(spec, device).eval()
+    prepare_for_inference(base, device)
     obs = random_batch(spec, 1, device=device)
     chosen = precisions_to_run(spec, device)
     variants: dict[str, tuple[SoundActPolicy, str, str]] = {p: (base, p, "auto") for p in chosen}
@@ -106,7 +107,7 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
             policy.set_head_weights(weights)
 
             def chunk(policy=policy, precision=precision):
-                with torch.no_grad(), _autocast(precision, device):
+                with torch.no_grad(), autocast_for(precision, device):
                     return policy.predict_action_chunk(obs)
 
             chunk()
@@ -134,7 +135,7 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
            lerobot: dict | None, lerobot_note: str, command: str, seconds: float,
            interleaved: Interleaved | None = None,
            measured: tuple[MachineFloors, MachineFloors] | None = None,
-           sim_note: str = "Not run (`--no-sim`).") -> tuple[str, list[dict]]:
+           sim_note: str = "Not run.") -> tuple[str, list[dict]]:
     f = floors
     start, end = measured if measured is not None else (f, f)
 
@@ -257,8 +258,14 @@ def check_bench_device(device: str) -> torch.device:
         return dev
     if dev.type != "cuda":
         raise ValueError(f"--device: soundact bench measures on cpu or cuda, got {device!r}")
+    if torch.version.cuda is None:
+        raise ValueError(f"--device {device}: this torch ({torch.__version__}) was built without CUDA; install a "
+                         "CUDA build of torch")
     if not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA device")
+        hidden = os.environ.get("CUDA_VISIBLE_DEVICES")
+        raise ValueError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA device"
+                         + (f" (CUDA_VISIBLE_DEVICES={hidden!r} hides them)" if hidden is not None else
+                            " (no GPU, or no driver that this torch can use)"))
     if dev.index is not None and dev.index >= torch.cuda.device_count():
         raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) here (cuda:0 .. "
                          f"cuda:{torch.cuda.device_count() - 1})")
@@ -314,7 +321,7 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             sims = sim_speed(60 if quick else 150)
         except (ImportError, RuntimeError, OSError) as exc:  # no MuJoCo, no EGL: the other figures still count
             sim_note = f"Not run: {type(exc).__name__}: {exc}"
-            log(f"the simulator could not run ({sim_note}); the report is written without it")
+            log(f"the simulator could not run ({type(exc).__name__}: {exc}); the report is written without it")
     log("the machine's floors again ...")
     at_start, at_end = floors, measure_floors(dev)
     floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run

@@ -43,10 +43,11 @@ def add_inference_flags(p: argparse.ArgumentParser) -> None:
 
 def apply_inference_flags(policy, args: argparse.Namespace) -> None:
     """What ``add_inference_flags`` asked for, applied to a loaded policy (before it runs)."""
-    if args.head_weights != "auto" and not str(args.device or "cpu").startswith("cpu"):
-        raise CliError(f"--head-weights {args.head_weights} chooses the head's weight copies on a CPU; on "
-                       f"--device {args.device} the head runs its own weights: leave the flag out")
-    if args.compile and args.head_weights == "int8" and str(args.device or "cpu").startswith("cpu"):
+    on_cpu = str(args.device or "cpu").startswith("cpu")
+    if args.head_weights == "int8" and not on_cpu:
+        raise CliError(f"--head-weights int8 is a CPU path (its int8 GEMMs are oneDNN's and fbgemm's); on --device "
+                       f"{args.device} the head runs its own weights: leave the flag out")
+    if args.compile and args.head_weights == "int8" and on_cpu:
         from ..precision import native_int8_gemm
 
         ok, why = native_int8_gemm()

@@ -233,7 +233,8 @@ class DiffusionUnetHead(ActionHead):
             )
         device = cond.device
         # the scheduler's timesteps and tables stay on the CPU whatever the model's device: diffusers indexes its
-        # tables with them and compares them in Python, which on a GPU would wait for the queue ~6 times a step
+        # tables with them and compares them in Python, which on a GPU would wait for the queue ~6 times a step (94
+        # times a DDIM-16 chunk, counted)
         sched = self.make_sampler(num_inference_steps, device="cpu")
         x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
         if reference:

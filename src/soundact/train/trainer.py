@@ -74,9 +74,22 @@ def training_device(name: str | None, local_rank: int, distributed: bool) -> tor
     process's own GPU, ``cuda:LOCAL_RANK``), or by default its GPU where CUDA is available and the CPU elsewhere."""
     if name is None:
         name = "cuda" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(name)
-    if dev.type == "cuda" and dev.index is None:
-        dev = torch.device("cuda", local_rank if distributed else torch.cuda.current_device())
+    try:
+        dev = torch.device(name)
+    except RuntimeError as exc:
+        raise TrainingError(f"--device {name!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
+    if dev.type != "cuda":
+        return dev
+    if not torch.cuda.is_available():
+        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA device")
+    count = torch.cuda.device_count()
+    if dev.index is None:
+        # one GPU visible per process (a scheduler's CUDA_VISIBLE_DEVICES): that one, whatever the local rank
+        index = (local_rank if count > 1 else 0) if distributed else torch.cuda.current_device()
+        dev = torch.device("cuda", index)
+    if dev.index is not None and dev.index >= count:
+        raise TrainingError(f"--device {dev}: this process sees {count} CUDA device(s) (cuda:0 .. cuda:{count - 1})"
+                            + (f"; LOCAL_RANK is {local_rank}" if distributed else ""))
     return dev
 
 
