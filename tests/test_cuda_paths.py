@@ -180,3 +180,57 @@ def test_the_fake_cuda_forward_catches_a_tensor_made_without_its_device(monkeypa
     monkeypatch.setattr(Normalizer, "normalize", forgets_the_device)
     with pytest.raises(Exception, match="(found at least two devices|found two different devices)"):
         _forward_on_fake_cuda("ours", monkeypatch)
+
+
+# -- evaluation runs where training ran ----------------------------------------------------------------
+def test_a_matrix_task_evaluates_on_the_device_it_trained_on(monkeypatch, tmp_path):
+    """With no --device a task trains on its GPU when it has one (as training does by default); it must then
+    evaluate there too, not fall back to the CPU (a paper-size ViT is ~100x slower there)."""
+    from types import SimpleNamespace
+
+    from soundact.experiments import ablate
+
+    seen: dict[str, list] = {"train": [], "load": [], "eval": []}
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+
+    class Result:
+        steps, final_loss = 3, 0.5
+
+    class Report:
+        def to_json(self):
+            return {"episodes": [{"seed": 7, "success": True, "precise_success": False}]}
+
+    monkeypatch.setattr(ablate, "train", lambda *a, device=None, **k: seen["train"].append(device) or Result())
+    monkeypatch.setattr(ablate, "load_policy", lambda path, device=None: seen["load"].append(device) or object())
+    monkeypatch.setattr(ablate, "evaluate", lambda policy, setting, **k: seen["eval"].append(k["device"]) or Report())
+    job = ablate.EvalJob("in_distribution", "eval.json", (SimpleNamespace(seed=7, clock_side="left"),), False)
+    task = ablate.MatrixTask("ours", 0, tiny_spec("ours"), "data", str(tmp_path), (job,), None, 3,
+                             {"image_size": 32, "progress": False, "max_episode_steps": 5}, False)
+    ablate.run_task(task)
+    assert seen == {"train": ["cuda:0"], "load": ["cuda:0"], "eval": ["cuda:0"]}
+
+
+def test_the_demo_evaluates_on_the_device_it_trained_on(monkeypatch, tmp_path):
+    from soundact.experiments import demo
+    from soundact.sim import collect as collect_mod
+
+    seen: dict[str, list] = {"train": [], "load": [], "eval": []}
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+
+    class Report:
+        sr, psr, episodes = 1.0, 1.0, []
+
+        def to_json(self):
+            return {"episodes": []}
+
+    monkeypatch.setattr(collect_mod, "collect", lambda *a, **k: None)
+    monkeypatch.setattr(demo, "train", lambda *a, device=None, **k: seen["train"].append(device))
+    monkeypatch.setattr(demo, "load_policy", lambda path, device=None: seen["load"].append(device) or object())
+    monkeypatch.setattr(demo, "evaluate", lambda policy, setting, **k: seen["eval"].append(k["device"]) or Report())
+    (tmp_path / "demo").mkdir()
+    demo.run_demo(tmp_path / "demo", quick=True, progress=False)
+    assert seen == {"train": ["cuda:0"], "load": ["cuda:0"], "eval": ["cuda:0"]}

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..checkpoint import load_policy
 from ..specs import BUILTIN_SPECS, PolicySpec, load_spec
-from ..train.trainer import train
+from ..train.trainer import train, training_device
 from .claims import Counts, verdicts, write_verdicts
 from .evaluate import evaluate
 from .stats import sample_std, wilson
@@ -138,8 +138,11 @@ def run_task(task: MatrixTask) -> TaskResult:
     """Train the task's run unless it is done, evaluate what is missing, and return its outcomes."""
     run_dir = Path(task.run_dir)
     done = run_dir / "done.json"
+    # decided here, where the task runs (a worker of its own under ray): its GPU when it has one, as training
+    # does by default, so evaluation runs on the device the run trained on
+    device = str(training_device(task.device, local_rank=0, distributed=False))
     if not done.exists():
-        result = train(task.spec, task.data, run_dir, device=task.device, max_steps=task.max_steps,
+        result = train(task.spec, task.data, run_dir, device=device, max_steps=task.max_steps,
                        progress=task.progress)
         done.write_text(json.dumps({"steps": result.steps, "final_loss": result.final_loss}))
     steps = int(json.loads(done.read_text())["steps"])
@@ -149,8 +152,9 @@ def run_task(task: MatrixTask) -> TaskResult:
         res_file = run_dir / job.file
         res = _result_is_current(res_file, job)
         if res is None:
-            policy = policy or load_policy(run_dir, device=task.device or "cpu")
-            res = evaluate(policy, job.setting, scenarios=list(job.scenarios), **task.eval_kwargs).to_json()
+            policy = policy or load_policy(run_dir, device=device)
+            res = evaluate(policy, job.setting, scenarios=list(job.scenarios),
+                           **{**task.eval_kwargs, "device": device}).to_json()
             res_file.write_text(json.dumps(res, indent=2))
         side = {s.seed: s.clock_side for s in job.scenarios}
         outcomes.setdefault(job.setting, []).extend(
@@ -188,8 +192,7 @@ def matrix_tasks(
         needed.setdefault(r.spec, set()).add(r.setting)
     exclude = _training_seeds(data) if fresh_episodes else set()
     image_size = _dataset_image_size(data)
-    eval_kwargs = dict(device=device or "cpu", image_size=image_size, progress=progress,
-                       max_episode_steps=max_episode_steps)
+    eval_kwargs = dict(image_size=image_size, progress=progress, max_episode_steps=max_episode_steps)
     bases = {name: _spec(Path(specs_dir) / f"{name}.yaml", profile, overlay) for name in needed}
     tasks = []
     # seed-major, so that a matrix stopped part-way has every spec at the same seeds

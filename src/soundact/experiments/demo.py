@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..checkpoint import load_policy
 from ..specs import BUILTIN_SPECS, load_spec
-from ..train.trainer import train
+from ..train.trainer import train, training_device
 from .evaluate import evaluate
 
 
@@ -53,14 +53,15 @@ def run_demo(out: str | Path = "runs/demo", *, quick: bool = False, specs_dir: s
 
     swap = [{"name_suffix": f"+{head}", "head": {"name": head, "params": {}}}] if head is not None else []
     spec = load_spec(spec_file, profile_file, *plan.overlays, *swap, f"training.epochs={plan.epochs}")
+    device = str(training_device(device, local_rank=0, distributed=False))  # evaluated where it trained
     t1 = time.time()
     train(spec, data, out / "policy", device=device, max_steps=plan.max_steps, progress=progress)
     timings["train_s"] = time.time() - t1
 
     t2 = time.time()
-    policy = load_policy(out / "policy", device=device or "cpu")
+    policy = load_policy(out / "policy", device=device)
     report = evaluate(policy, "in_distribution", image_size=plan.image_size, max_episodes=plan.eval_episodes,
-                      device=device or "cpu", progress=progress)
+                      device=device, progress=progress)
     timings["eval_s"] = time.time() - t2
     result = {"spec": spec.name, "episodes": plan.episodes, "sr": report.sr, "psr": report.psr,
               "eval_episodes": len(report.episodes), **{k: round(v, 1) for k, v in timings.items()},
