@@ -11,14 +11,14 @@
 # It writes 8 files: env.txt, train.log, train-metrics.csv, train-spec.yaml, train-profile.txt, chunk.json,
 # performance-cuda.md and .csv. Commit them under bench/gpu/<date>-<gpu>/.
 # A dry run on a CPU machine checks the script itself:
-#   DRY_RUN=1 bash bench/gpu/check.sh   (the project's .venv, cpu, 3 steps at batch 4, bench --quick)
+#   DRY_RUN=1 bash bench/gpu/check.sh   (the project's .venv or PY=python, cpu, 3 steps at batch 4, bench --quick)
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 out=${OUT:-bench/gpu-out}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 if [ -n "${DRY_RUN:-}" ]; then
-    py=.venv/bin/python device=cpu steps=3 extra_train=(--batch-size 4) extra_bench=(--quick)
+    py=${PY:-.venv/bin/python} device=cpu steps=3 extra_train=(--batch-size 4) extra_bench=(--quick)
     extra_profile=(--batch 2 --steps 1)
     nvidia-smi() { echo "no GPU: a dry run on $(nproc) CPU cores"; }
 else
@@ -49,7 +49,7 @@ echo "== 3. the trained policy's chunk at batch 1 (a fresh one if training left 
 timeout 60 $py bench/gpu/chunk_latency.py /tmp/gpu-run --device $device --out "$out/chunk.json" 2>&1 | tail -20
 echo "exit ${PIPESTATUS[0]}"
 
-echo "== 4. soundact bench on CUDA"
+echo "== 4. soundact bench on $device"
 timeout 270 $py -m soundact bench --device $device --no-sim --repeats 5 "${extra_bench[@]}" \
     --out "$out/performance-cuda.md" > /tmp/bench.log 2>&1
 rc=$?
