@@ -142,21 +142,23 @@ class NoiseMixAugmentation(Augmentation):
         applied = torch.rand(b, generator=generator, dtype=torch.float64) < prm.p
         idx = applied.nonzero().flatten()
         k = idx.numel()
-        noise = torch.zeros(b, s, dtype=torch.float64)
+        dev = x.device
+        # the mixed noise is made where x is, at x's dtype: only the picked rows are computed (in float64, on the
+        # host, where the draws are) and moved, not a float64 [B, S] of zeros. The values are the same to the bit.
+        noise_x = torch.zeros(b, s, dtype=x.dtype, device=dev)
         scales = torch.zeros(b, c, dtype=torch.float64)
         level = torch.full((b,), float("nan"), dtype=torch.float64)
         gain = torch.zeros(b, dtype=torch.float64)
         if k:
             clips = self.noise_source.sample_batch(k, s, generator).to(torch.float64)
             values = uniform(k, *prm.level_range, generator)
-            clean_power = mean_power(x.detach()[idx.to(x.device)], (1, 2))
+            picked = idx.to(dev)
+            clean_power = mean_power(x.detach()[picked], (1, 2))
             g = level_gains(prm.level, values, clean_power, mean_power(clips, (1,)), prm.snr_floor_db)
-            noise[idx] = g.unsqueeze(1) * clips
+            noise_x[picked] = (g.unsqueeze(1) * clips).to(device=dev, dtype=x.dtype)
             scales[idx] = self.draw_scales(k, c, generator)
             level[idx] = values
             gain[idx] = g
-        dev = x.device
-        noise_x = noise.to(device=dev, dtype=x.dtype)
         out = mix(x, noise_x, scales.to(dev)) if k else x.clone()
         return MixDetails(out, applied.to(dev), noise_x, scales.to(dev), level.to(dev), gain.to(dev))
 
