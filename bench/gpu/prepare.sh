@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Run HERE (a CPU machine with the project's .venv and a package index), before a GPU is lent or while one is:
+# Run on a CPU machine with the project's .venv and a package index, before the GPU machine is used:
 # fills .gpu/ (git-ignored) with what bench/gpu/check.sh needs on the GPU machine, which reaches no index:
 #   .gpu/whl/      soundact's wheel and the wheels of its dependencies that machine's image lacks (CPython 3.12)
 #   .gpu/episodes  a small paper-size (224 px) demonstration set from the simulator
-# Then, with the device tool:  run(command="bash bench/gpu/check.sh", carry=[".gpu"], timeout_s=570)
+# Then copy the checkout with .gpu/ to the GPU machine and run bash bench/gpu/check.sh there (bench/gpu/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 py=.venv/bin/python
@@ -29,4 +29,4 @@ if [ ! -d .gpu/episodes ]; then  # collected aside and moved, so an interrupted 
     mv .gpu/episodes.partial .gpu/episodes
 fi
 du -sh .gpu/whl .gpu/episodes
-echo "ready: run bash bench/gpu/check.sh on the GPU machine with .gpu carried (64 MiB at most travel)"
+echo "ready: run bash bench/gpu/check.sh on the GPU machine, with .gpu/ copied along"
