@@ -18,10 +18,9 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from soundact.benchmark.floors import synchronizer
-from soundact.benchmark.policy_bench import autocast_for, fitted_policy, random_batch
+from soundact.benchmark.policy_bench import fitted_policy, random_batch, training_step
 from soundact.precision import choose_precision
 from soundact.specs import load_spec
-from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
 
 
 def main() -> None:
@@ -38,22 +37,14 @@ def main() -> None:
     precision = choose_precision(spec.training.precision, device).precision
     policy = fitted_policy(spec, device).train()
     policy.warm_up_augmentations()
-    params = [p for p in policy.parameters() if p.requires_grad]
-    opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
+    train = training_step(policy, spec, precision, device)
     host = random_batch(spec, batch, with_action=True)
     if device.type == "cuda":
         host = {k: v.pin_memory() for k, v in host.items()}
     sync = synchronizer(device)
 
     def step() -> None:
-        data = {k: v.to(device, non_blocking=True) for k, v in host.items()}  # as Trainer.step
-        with autocast_for(precision, device):
-            loss = policy.compute_loss(data)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_gradients(params, spec.training.grad_clip)
-        opt.step()
-        ema.step(params)
+        train({k: v.to(device, non_blocking=True) for k, v in host.items()})  # copied over as Trainer.step does
 
     for _ in range(3):
         step()

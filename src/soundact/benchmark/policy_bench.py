@@ -171,18 +171,28 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
                      repeats: int = 3, device: str | torch.device = "cpu") -> tuple[float, float, float]:
     """(seconds per optimizer step, floor seconds, GFLOP of one step) at ``batch``: forward loss, backward, clip, AdamW, EMA, built
     as the trainer builds them."""
-    from ..train.trainer import clip_gradients, make_ema, make_optimizer
-
     device = torch.device(device)
     policy = fitted_policy(spec, device).train()
     if device.type == "cpu":
         prepare_for_cpu_training(policy, precision == "bf16")  # as the trainer lays it out
     policy.warm_up_augmentations()  # the timed steps measure the steady state, not the noise bank's filling
+    step = training_step(policy, spec, precision, device)
+    data = random_batch(spec, batch, with_action=True, device=device)
+    with autocast_for(precision, device):
+        fwd_gflop = _flops(lambda: policy.compute_loss(data))
+    floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
+    return median(timed(lambda: step(data), repeats, device=device)), floor, 3 * fwd_gflop
+
+
+def training_step(policy: SoundActPolicy, spec: PolicySpec, precision: str, device: str | torch.device = "cpu"):
+    """``step(batch)``: one optimizer step as the trainer takes it (forward loss under ``precision``, backward,
+    gradient clipping, AdamW, EMA), with its optimizer and EMA built as the trainer builds them."""
+    from ..train.trainer import clip_gradients, make_ema, make_optimizer
+
     params = [p for p in policy.parameters() if p.requires_grad]
     opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
-    data = random_batch(spec, batch, with_action=True, device=device)
 
-    def step() -> None:
+    def step(data: dict[str, torch.Tensor]) -> None:
         with autocast_for(precision, device):
             loss = policy.compute_loss(data)
         opt.zero_grad(set_to_none=True)
@@ -191,10 +201,7 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
         opt.step()
         ema.step(params)
 
-    with autocast_for(precision, device):
-        fwd_gflop = _flops(lambda: policy.compute_loss(data))
-    floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
-    return median(timed(step, repeats, device=device)), floor, 3 * fwd_gflop
+    return step
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
