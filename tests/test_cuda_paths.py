@@ -88,6 +88,9 @@ def test_each_torchrun_process_trains_on_its_own_gpu(monkeypatch):
     assert trainer_mod.training_device(None, local_rank=1, distributed=True) == torch.device("cpu")
     with pytest.raises(TrainingError, match="sees no CUDA device"):
         trainer_mod.training_device("cuda", local_rank=0, distributed=False)
+    monkeypatch.setattr(torch.version, "cuda", None)  # a CPU-only build of torch says so, not "no device"
+    with pytest.raises(TrainingError, match="built without CUDA"):
+        trainer_mod.training_device("cuda", local_rank=0, distributed=False)
 
 
 def test_setup_binds_the_gpu_before_the_process_group(monkeypatch, tmp_path):

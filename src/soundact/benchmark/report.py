@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
 import sys
 import time
@@ -250,26 +249,15 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
 
 def check_bench_device(device: str) -> torch.device:
     """``--device`` as a torch device, or a ValueError saying why this machine cannot bench on it."""
+    from ..train.trainer import training_device
+
     try:
-        dev = torch.device(device)
+        kind = torch.device(device).type
     except RuntimeError as exc:
         raise ValueError(f"--device: {device!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
-    if dev.type == "cpu":
-        return dev
-    if dev.type != "cuda":
+    if kind not in ("cpu", "cuda"):
         raise ValueError(f"--device: soundact bench measures on cpu or cuda, got {device!r}")
-    if torch.version.cuda is None:
-        raise ValueError(f"--device {device}: this torch ({torch.__version__}) was built without CUDA; install a "
-                         "CUDA build of torch")
-    if not torch.cuda.is_available():
-        hidden = os.environ.get("CUDA_VISIBLE_DEVICES")
-        raise ValueError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA device"
-                         + (f" (CUDA_VISIBLE_DEVICES={hidden!r} hides them)" if hidden is not None else
-                            " (no GPU, or no driver that this torch can use)"))
-    if dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) here (cuda:0 .. "
-                         f"cuda:{torch.cuda.device_count() - 1})")
-    return dev
+    return training_device(device, local_rank=0, distributed=False)  # the checks training makes, one place
 
 
 def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | None = None, *,

@@ -71,7 +71,8 @@ class TrainResult:
 
 def training_device(name: str | None, local_rank: int, distributed: bool) -> torch.device:
     """The device a training process uses: ``name`` as given (``cuda`` with no index under torchrun becomes this
-    process's own GPU, ``cuda:LOCAL_RANK``), or by default its GPU where CUDA is available and the CPU elsewhere."""
+    process's own GPU, ``cuda:LOCAL_RANK``), or by default its GPU where CUDA is available and the CPU elsewhere.
+    A name this process cannot use is a TrainingError (a ValueError) that says why; the bench checks with it too."""
     if name is None:
         name = "cuda" if torch.cuda.is_available() else "cpu"
     try:
@@ -80,8 +81,14 @@ def training_device(name: str | None, local_rank: int, distributed: bool) -> tor
         raise TrainingError(f"--device {name!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
     if dev.type != "cuda":
         return dev
+    if torch.version.cuda is None:
+        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) was built without CUDA; install a "
+                            "CUDA build of torch")
     if not torch.cuda.is_available():
-        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA device")
+        hidden = os.environ.get("CUDA_VISIBLE_DEVICES")
+        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA device"
+                            + (f" (CUDA_VISIBLE_DEVICES={hidden!r} hides them)" if hidden is not None else
+                               " (no GPU, or no driver that this torch can use)"))
     count = torch.cuda.device_count()
     if dev.index is None:
         # one GPU visible per process (a scheduler's CUDA_VISIBLE_DEVICES): that one, whatever the local rank
