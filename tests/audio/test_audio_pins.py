@@ -4,17 +4,15 @@
 the refactor (sim/sounds.py and augment/noise_sources.py with their own readers and synthesisers), so these
 tests say the simulator's sounds (hence the demo's result) and the augmentations' draws did not move.
 
-Each output is pinned twice: a SHA-256 of its float32 bytes (bit-identical) and a fingerprint (sums and a few
-samples, compared with a tolerance). Libm and SIMD paths may round the last bit differently on another CPU or
-with other numpy/scipy/torch builds, so the exact hashes are only compared where the platform matches the one
-that wrote them; the fingerprints are compared everywhere and still catch any real change of a sound.
+Each output is pinned by a fingerprint (its size, sums and a few samples) compared with a tolerance, never by
+its bits: libm and SIMD paths round the last bit differently from one CPU vendor or instruction set to another
+(the pins were written on an Intel CPU with AVX-512; an AMD CPU with AVX-512 rounds some chords differently), and
+a key of "machine + SIMD level" cannot tell such CPUs apart. The tolerance still catches any real change of a sound.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import platform
 import sys
 import wave
 from pathlib import Path
@@ -25,18 +23,6 @@ import pytest
 PINS = Path(__file__).with_name("audio_pins.json")
 SIM_SEEDS = (0, 7)
 AUG_SEEDS = (0, 11)
-
-
-def platform_key() -> str:
-    import scipy
-    import torch
-
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as feats
-    except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__ as feats
-    simd = "avx512" if feats.get("AVX512F") else "avx2" if feats.get("AVX2") else "base"
-    return f"{platform.machine()}-{simd}-numpy{np.__version__}-scipy{scipy.__version__}-torch{torch.__version__}"
 
 
 def _wav_folder(root: Path) -> Path:
@@ -112,10 +98,6 @@ def compute(tmp: Path) -> dict[str, np.ndarray]:
     return {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in out.items()}
 
 
-def digest(x: np.ndarray) -> str:
-    return hashlib.sha256(str(x.shape).encode() + x.tobytes()).hexdigest()
-
-
 def fingerprint(x: np.ndarray) -> list[float]:
     flat = x.astype(np.float64).reshape(-1)
     picks = flat[np.linspace(0, flat.size - 1, 8).astype(int)] if flat.size else np.zeros(0)
@@ -141,8 +123,6 @@ def test_output_is_unchanged(current, pins, key):
     want = pins["outputs"][key]
     x = current[key]
     np.testing.assert_allclose(fingerprint(x), want["fingerprint"], rtol=1e-5, atol=1e-4, err_msg=key)
-    if pins["platform"] == platform_key():
-        assert digest(x) == want["sha256"], f"{key}: not bit-identical to the pinned output"
 
 
 if __name__ == "__main__":  # regenerate (only from code whose outputs are known good)
@@ -156,13 +136,7 @@ if __name__ == "__main__":  # regenerate (only from code whose outputs are known
     with tempfile.TemporaryDirectory() as d:
         outs = compute(Path(d))
     PINS.write_text(
-        json.dumps(
-            {
-                "platform": platform_key(),
-                "outputs": {k: {"sha256": digest(v), "fingerprint": fingerprint(v)} for k, v in sorted(outs.items())},
-            },
-            indent=1,
-        )
+        json.dumps({"outputs": {k: {"fingerprint": fingerprint(v)} for k, v in sorted(outs.items())}}, indent=1)
         + "\n"
     )
     print(f"wrote {len(outs)} pins to {PINS}")
