@@ -322,6 +322,34 @@ def test_exports_refuse_to_replace_what_they_did_not_write(store, tmp_path):
     assert (tmp_path / "mine" / "thesis.tex").is_file()
 
 
+def _tree_bytes(root):
+    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+
+
+@pytest.mark.parametrize("fault", ["first_wav", "last_wav"])
+def test_a_failed_overwriting_import_leaves_the_existing_store_as_it_was(store, tmp_path, fault):
+    lr, mine = tmp_path / "lr", tmp_path / "mine.zarr"
+    export_lerobot(store, lr, video=False)
+    import_lerobot(lr, mine)
+    before = _tree_bytes(mine)
+    wavs = sorted((lr / "audio").glob("*.wav"))
+    (wavs[0] if fault == "first_wav" else wavs[-1]).write_bytes(b"RIFF not a wav at all")
+    with pytest.raises(BridgeError):
+        import_lerobot(lr, mine, overwrite=True)
+    assert _tree_bytes(mine) == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no staged copy left behind
+
+
+def test_an_overwriting_import_replaces_the_store_once_complete(store, tmp_path):
+    lr, mine = tmp_path / "lr", tmp_path / "mine.zarr"
+    export_lerobot(store, lr, video=False)
+    synthetic_store(mine, episodes=1, steps=3)
+    back = import_lerobot(lr, mine, overwrite=True)
+    assert back.num_episodes == store.num_episodes
+    assert_same_except_images(store, back)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
 def test_odd_image_size_with_yuv420p_is_refused(tmp_path):
     pytest.importorskip("av")
     s = synthetic_store(tmp_path / "odd.zarr", episodes=1, steps=3, image=15)

@@ -10,35 +10,14 @@ The formats are read and written with pyarrow, PyAV and zarr directly (``pip ins
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-from collections.abc import Iterator
-from pathlib import Path
-
+from ...staging import staged_folder
 from ..store import DatasetError
 
-__all__ = ["BridgeError", "export_diffusion_policy", "export_lerobot", "import_lerobot"]
+__all__ = ["BridgeError", "export_diffusion_policy", "export_lerobot", "import_lerobot", "staged_folder"]
 
 
 class BridgeError(DatasetError):
     """A foreign dataset that cannot be read or written as asked; the message names the file and the field."""
-
-
-@contextlib.contextmanager
-def staged_folder(out: Path) -> Iterator[Path]:
-    """An empty hidden sibling of ``out`` to write an export into. When the block ends without an error it replaces
-    ``out``; on any error (or Ctrl-C) it is removed and ``out`` is left as it was."""
-    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
 
 
 def __getattr__(name: str):

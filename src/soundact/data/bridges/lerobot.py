@@ -30,7 +30,6 @@ import io
 import json
 import logging
 import math
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -320,7 +319,8 @@ def import_lerobot(
     ``audio_offset`` seconds of the episode's time (0: the first frame); every episode needs one, all at one rate
     and channel count. A dataset exported by soundact names its own audio in info.json: then ``audio_dir`` may be
     left out, and the exported ``audio_index`` column is used as is. Raises :class:`BridgeError` naming the file and
-    field; a store left half-written by a failure is removed.
+    field. The store is written beside ``out`` and moved there when complete, so a failure leaves nothing behind
+    and, with ``overwrite``, the existing store untouched.
     """
     ds = LeRobotDataset(root)
     out = Path(out)
@@ -384,20 +384,20 @@ def import_lerobot(
         "action_key": action_key, "audio": audio_template, "audio_offset_s": audio_offset,
     }
 
-    existed = out.exists()
-    if existed and not overwrite:
+    if out.exists() and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
-    if existed and not (out / "zarr.json").is_file():
+    if out.exists() and not (out / "zarr.json").is_file():
         raise BridgeError(f"{out}: exists and is not a soundact store (no zarr.json); refusing to replace it")
     store = None
-    try:
+    # written beside ``out`` and swapped in once whole: a failure at any episode leaves an existing store as it was
+    with staged_folder(out) as tmp:
         for i in range(len(ds.episodes)):
             where = f"episode {i}"
             rate, audio = read_wav(audio_files[i], where)
             if store is None:
                 meta["audio_rate"] = rate
-                store = EpisodeStore.create(out, meta, image_shape=(h, w), state_dim=dims["state"],
-                                            action_dim=dims["action"], audio_channels=audio.shape[0], overwrite=overwrite)
+                store = EpisodeStore.create(tmp, meta, image_shape=(h, w), state_dim=dims["state"],
+                                            action_dim=dims["action"], audio_channels=audio.shape[0])
             if rate != store.audio_rate:
                 raise BridgeError(f"{where}: audio file {audio_files[i]} is at {rate} Hz, the earlier ones at {store.audio_rate} Hz")
             if audio.shape[0] != store.audio_channels:
@@ -431,12 +431,8 @@ def import_lerobot(
                 action=ds.column(path, rows, action_key, dims["action"]).astype(np.float32),
                 timestamp=ts, audio=audio, audio_index=audio_index, info=info,
             )
-    except BaseException:
-        if out.exists() and (not existed or overwrite):
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-    if store is None:
-        raise BridgeError(f"{ds.root}: the dataset has no episodes")
+        if store is None:
+            raise BridgeError(f"{ds.root}: the dataset has no episodes")
     return EpisodeStore.open(out)
 
 
