@@ -125,19 +125,18 @@ def test_a_kill_before_the_first_logged_row_leaves_the_log_header(dataset, tmp_p
                           env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert proc.returncode == 9, proc.stderr[-2000:]
     assert (run / "metrics.csv").read_text().splitlines() == ["step,epoch,loss,lr,seconds,val_loss"]
-    # resuming appends below that header
-    train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=3, progress=False, log_every=1)
+    # resuming (with the budget it started with) appends below that header
+    train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=5, progress=False, log_every=1)
     with open(run / "metrics.csv") as fh:
-        assert [int(r["step"]) for r in csv.DictReader(fh)] == [2, 3]
+        assert [int(r["step"]) for r in csv.DictReader(fh)] == [2, 3, 4, 5]
 
 
 def test_an_empty_log_left_by_an_older_kill_gets_its_header(dataset, tmp_path):
     run = tmp_path / "run"
     train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False, log_every=100)
     (run / "metrics.csv").write_text("")
-    train(tiny_spec("audio_only"), dataset, run, max_steps=2, progress=False, log_every=1)
-    with open(run / "metrics.csv") as fh:
-        assert [int(r["step"]) for r in csv.DictReader(fh)] == [2]
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False, log_every=1)  # finished: no step
+    assert (run / "metrics.csv").read_text().splitlines() == ["step,epoch,loss,lr,seconds,val_loss"]
 
 
 def test_resuming_with_another_spec_is_a_soundact_error_naming_the_difference(dataset, tmp_path, capsys):
@@ -157,3 +156,77 @@ def test_a_run_folder_that_is_a_file_is_refused(dataset, tmp_path):
     (tmp_path / "run").write_text("not a folder")
     with pytest.raises(TrainingError, match="exists and is not a folder"):
         train(tiny_spec("audio_only"), dataset, tmp_path / "run", max_steps=1, progress=False)
+
+
+# -- a run folder never collides with the user's files; a resume keeps its plan or is refused ------------------
+def _bytes(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+@pytest.mark.parametrize("overwrite", [False, True])
+def test_training_into_a_folder_of_user_files_named_like_a_run_s_is_refused(dataset, tmp_path, capsys, monkeypatch,
+                                                                           overwrite):
+    monkeypatch.chdir(tmp_path)
+    spec = spec_file(tmp_path)  # the user's own spec.yaml, in the folder trained into
+    (tmp_path / "metrics.csv").write_text("my,own\n1,2\n")
+    before = _bytes(tmp_path)
+    args = ["train", "spec.yaml", "--data", str(dataset), "--out", ".", "--max-steps", "1", "--no-progress"]
+    assert main(args + (["--overwrite"] if overwrite else [])) == 2
+    err = capsys.readouterr().err
+    assert "is not a soundact run folder" in err and "spec.yaml, metrics.csv" in err and "new or empty" in err
+    assert "Traceback" not in err and err.count("soundact train: error:") == 1
+    assert _bytes(tmp_path) == before and spec.read_text() == before["spec.yaml"].decode()
+
+
+def test_a_folder_with_other_files_is_trained_into_without_touching_them(dataset, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "notes.txt").write_text("mine")
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
+    assert (run / "notes.txt").read_text() == "mine" and (run / "run.json").is_file()
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False, overwrite=True)
+    assert (run / "notes.txt").read_text() == "mine"
+
+
+def test_raising_the_step_budget_of_a_run_is_refused_and_changes_nothing(dataset, tmp_path, capsys):
+    run = tmp_path / "run"
+    train(tiny_spec("audio_only"), dataset, run, max_steps=2, progress=False)
+    before = _bytes(run)
+    with pytest.raises(TrainingError, match=r"was started for 2 steps and this run asks for 4 .*schedule") as err:
+        train(tiny_spec("audio_only"), dataset, run, max_steps=4, progress=False)
+    assert "new --out" in str(err.value)
+    assert _bytes(run) == before
+    code = main(["train", str(spec_file(tmp_path)), "--data", str(dataset), "--out", str(run), "--max-steps", "4",
+                 "--no-progress"])
+    assert code == 2 and "started for 2 steps" in capsys.readouterr().err
+    assert _bytes(run) == before
+
+
+def test_resuming_on_another_dataset_of_the_same_shape_is_refused(dataset, tmp_path):
+    run, other = tmp_path / "run", tmp_path / "other.zarr"
+    synthetic_store(other, seed=1)  # same episodes, steps and shapes; other values
+    train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=3, progress=False)
+    before = _bytes(run)
+    with pytest.raises(TrainingError, match=r"was trained on another dataset .*episodes.zarr.*other\.zarr"):
+        train(tiny_spec("audio_only", checkpoint_every=1), other, run, max_steps=3, progress=False)
+    assert _bytes(run) == before
+
+
+def test_the_same_dataset_moved_elsewhere_still_resumes(dataset, tmp_path):
+    import shutil
+
+    run, moved = tmp_path / "run", tmp_path / "moved.zarr"
+    shutil.copytree(dataset, moved)
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
+    assert train(tiny_spec("audio_only"), moved, run, max_steps=1, progress=False).steps == 1
+
+
+def test_a_run_from_before_the_run_record_resumes_and_gets_one(dataset, tmp_path):
+    import json
+
+    run = tmp_path / "run"
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
+    (run / "run.json").unlink()
+    train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
+    record = json.loads((run / "run.json").read_text())
+    assert record["format"] == "soundact-run/1" and record["total_steps"] == 1 and record["data"]["episodes"] == 3

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import operator
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,7 +19,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from .errors import SoundactError, TrainingError
+from .errors import SoundactError
 from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
 
 if TYPE_CHECKING:
@@ -110,6 +109,7 @@ def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tens
     except SpecError as exc:
         raise CheckpointError(f"{where}: its embedded spec is not a valid spec here:\n{exc}") from None
     _check_finite(tensors, where)
+    _check_normaliser_ranges(tensors, where)
     try:
         extra = json.loads(meta.get("extra", "{}"))
     except (json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested deeper than json can read
@@ -130,6 +130,29 @@ def _check_finite(tensors: dict[str, torch.Tensor], where: str) -> None:
             f"{where}: {len(bad)} weight tensor(s) hold non-finite values (e.g. {k!r}: {n_nan} NaN, {n_inf} Inf "
             f"of {t.numel()}); the training that wrote it diverged or the file is damaged"
         )
+
+
+def _check_normaliser_ranges(tensors: dict[str, torch.Tensor], where: str) -> None:
+    """The normaliser's ranges bound every action the policy sends (the runners refuse actions far outside them):
+    a range that is inverted or beyond any physical unit would make that bound meaningless, so refuse it here."""
+    from .data.checks import VALUE_LIMIT
+
+    for name, lo in tensors.items():
+        if not (name.startswith("normalizer.") and name.endswith("_min")):
+            continue
+        hi = tensors.get(name[: -len("_min")] + "_max")
+        if hi is None or hi.shape != lo.shape:
+            continue  # the strict load names what is missing
+        if bool((lo.abs() > VALUE_LIMIT).any() or (hi.abs() > VALUE_LIMIT).any()):
+            raise CheckpointError(
+                f"{where}: normaliser range {name[len('normalizer.'):-len('_min')]!r} reaches "
+                f"{max(float(lo.abs().max()), float(hi.abs().max())):.3g}, beyond +-{VALUE_LIMIT:g} of any unit "
+                "a dataset may hold: the file is damaged or was edited"
+            )
+        if bool((lo > hi).any()):
+            d = int(torch.nonzero(lo > hi)[0, 0])
+            raise CheckpointError(f"{where}: normaliser range {name[:-4]!r} is inverted in dimension {d} "
+                                  f"(min {float(lo[d]):.6g} > max {float(hi[d]):.6g})")
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu"):
@@ -210,61 +233,3 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
     return state
 
 
-def check_run_dir(
-    run_dir: str | Path, spec_yaml: str, *, overwrite: bool = False, same: Callable[[str], bool] | None = None
-) -> dict[str, Any] | None:
-    """What training into ``run_dir`` would do: the training state to resume from, or None for a fresh run.
-
-    Refuses (:class:`~soundact.errors.TrainingError`) to resume a run of another spec, and to start afresh over
-    a trained model whose training state is gone (that would silently replace it) unless ``overwrite``.
-    ``same(saved_spec_yaml)`` says whether a saved run's spec is this one (default: the same YAML text).
-    Changes nothing on disk: a run that then fails to start has lost nothing.
-    """
-    run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise TrainingError(f"run folder {str(run_dir)!r} exists and is not a folder")
-    state_path, model_path = run_dir / STATE_FILE, run_dir / MODEL_FILE
-    if overwrite:
-        return None
-    if state_path.exists():
-        state = load_train_state(state_path)
-        if not (same(str(state["spec"])) if same else state["spec"] == spec_yaml):
-            raise TrainingError(
-                f"run folder {str(run_dir)!r} holds a run of a different spec, so it cannot be resumed with this one "
-                f"({_spec_difference(str(state['spec']), spec_yaml)}); train into a new --out, or pass --overwrite "
-                "(overwrite=True) to replace that run"
-            )
-        return state
-    if model_path.exists():
-        raise TrainingError(
-            f"run folder {str(run_dir)!r} holds a trained model ({MODEL_FILE}) but no {STATE_FILE} to resume from; "
-            "refusing to train over it: train into a new --out, or pass --overwrite (overwrite=True) to replace it"
-        )
-    return None
-
-
-def clear_run_dir(run_dir: str | Path, names: tuple[str, ...] = ()) -> None:
-    """Delete a previous run's checkpoint files (and ``names``) before a fresh run replaces it (``overwrite``)."""
-    for name in (STATE_FILE, MODEL_FILE, *names):
-        (Path(run_dir) / name).unlink(missing_ok=True)
-
-
-def _spec_difference(old: str, new: str) -> str:
-    """The first differing fields of two resolved specs (``training.lr: run 0.0001, this spec 0.0005``)."""
-    import yaml
-
-    def flat(node: Any, prefix: str = "") -> dict[str, Any]:
-        if isinstance(node, dict):
-            return {k: v for key, val in node.items() for k, v in flat(val, f"{prefix}{key}.").items()}
-        if isinstance(node, list) and node and all(isinstance(x, dict) for x in node):
-            return {k: v for i, val in enumerate(node) for k, v in flat(val, f"{prefix}{i}.").items()}
-        return {prefix[:-1]: node}
-
-    try:
-        a, b = flat(yaml.safe_load(old)), flat(yaml.safe_load(new))
-    except yaml.YAMLError:
-        return "the run's saved spec is not valid YAML"
-    skip = ("composed_from",)  # how a spec was put together is a record, not part of the policy
-    keys = [k for k in dict.fromkeys([*a, *b]) if not k.startswith(skip) and a.get(k, "<unset>") != b.get(k, "<unset>")]
-    shown = "; ".join(f"{k}: run {a.get(k, '<unset>')!r}, this spec {b.get(k, '<unset>')!r}" for k in keys[:4])
-    return (shown + ("; ..." if len(keys) > 4 else "")) if keys else "the specs differ"

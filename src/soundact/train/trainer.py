@@ -32,27 +32,26 @@ import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 from torch.utils.data._utils.collate import default_collate
 
-from ..checkpoint import (
-    MODEL_FILE,
-    STATE_FILE,
-    check_run_dir,
-    clear_run_dir,
-    remove_stale_temps,
-    save_policy,
-    save_train_state,
-)
+from ..checkpoint import MODEL_FILE, STATE_FILE, remove_stale_temps, save_policy, save_train_state
+from ..data.identity import dataset_identity
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..errors import TrainingError
 from ..policy import SoundActPolicy, prepare_for_cpu_training
 from ..precision import choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
+from .run_folder import (
+    METRICS_FILE,
+    PLOT_FILE,
+    SPEC_FILE,
+    TENSORBOARD_DIR,
+    check_resume_plan,
+    check_run_dir,
+    clear_run_dir,
+    write_run_record,
+)
 
 log = logging.getLogger(__name__)
-METRICS_FILE = "metrics.csv"
-SPEC_FILE = "spec.yaml"
-PLOT_FILE = "loss.png"
-TENSORBOARD_DIR = "tensorboard"
 METRICS_HEADER = ["step", "epoch", "loss", "lr", "seconds", "val_loss"]
 AUTO_VAL_EPISODES, AUTO_VAL_MIN_DATASET = 3, 10  # training.val_episodes: auto
 VAL_ITEMS = 64  # windows of the held-out episodes each validation loss averages over
@@ -337,15 +336,21 @@ class Trainer:
                                                         self.total_steps)
         self.ema = make_ema(self.params, t)
 
+        # what a resume must keep (run_folder's rules), checked before anything is written
+        plan = {"data": dataset_identity(store), "total_steps": self.total_steps}
+        recorded = state is not None and check_resume_plan(self.run_dir, plan)
         if self.rank == 0 and self.run_dir.is_dir():
             for stale in remove_stale_temps(self.run_dir):
                 log.info("removed %s, a checkpoint a killed run was writing", stale)
         if state is not None:
             self.resume(state)
+            if self.rank == 0 and not recorded:  # a run from before run.json: record its plan from now on
+                write_run_record(self.run_dir, plan)
         elif self.rank == 0:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             if self.overwrite:
-                clear_run_dir(self.run_dir, (METRICS_FILE, PLOT_FILE))
+                clear_run_dir(self.run_dir)
+            write_run_record(self.run_dir, plan)  # first: the marker that makes this folder a run's
             (self.run_dir / SPEC_FILE).write_text(dump_spec(spec))
 
         self.model: torch.nn.Module = self.policy  # the DDP wrapper under torchrun
