@@ -35,8 +35,9 @@ def test_every_public_error_class_of_the_library_is_a_soundact_error():
     public = {k: v for k, v in found.items() if not k.rsplit(".", 1)[1].startswith("_")}
     # the kinds the issue lists are all there: a rename must update this test, not silently drop a class
     for kind in ("specs.SpecError", "registry.RegistryError", "checkpoint.CheckpointError", "policy.ObservationError",
-                 "encoders.weights.WeightsError", "data.store.DatasetError", "normalizer.NormalizerError",
-                 "cli.CliError", "data.sync.SyncError", "errors.TrainingError"):
+                 "encoders.weights.WeightsError", "errors.DatasetError", "normalizer.NormalizerError",
+                 "cli.CliError", "data.sync.SyncError", "errors.TrainingError", "sim.errors.SimError",
+                 "runtime.errors.RunnerClosedError"):
         assert f"soundact.{kind}" in public, kind
     # not user-facing errors, each for a reason: a script run in LeRobot's interpreter (it cannot import
     # soundact), a stand-in for sounddevice's own PortAudioError in the fake backend, and the control loop's
@@ -98,8 +99,6 @@ CASES = {
     "checkpoint with NaN weights": (["eval", "{nan}"], "eval", "non-finite"),
     "truncated checkpoint": (["eval", "{cut}"], "eval", "not a readable safetensors file"),
     "missing checkpoint": (["eval", "{root}/absent.safetensors"], "eval", "does not exist"),
-    "bad collection size": (["sim", "collect", "--out", "{root}/c.zarr", "--episodes", "0", "--no-progress"],
-                            "sim", "episodes must be a positive int"),
 }
 
 

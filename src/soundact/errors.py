@@ -8,7 +8,7 @@ This module imports nothing, so every other module can import it.
 
 from __future__ import annotations
 
-__all__ = ["SoundactError", "TrainingError"]
+__all__ = ["DatasetError", "SoundactError", "TrainingError"]
 
 
 class SoundactError(Exception):
@@ -17,3 +17,7 @@ class SoundactError(Exception):
 
 class TrainingError(SoundactError, ValueError):
     """A training run that cannot start as asked: its run folder holds something else, or its arguments are invalid."""
+
+
+class DatasetError(SoundactError, ValueError):
+    """A dataset that cannot be read or an episode that cannot be written; the message says where and why."""

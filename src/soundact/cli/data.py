@@ -1,8 +1,9 @@
-"""``soundact data import-lerobot|export-lerobot|export-dp``: dataset bridges to LeRobot v3.0 and Diffusion Policy."""
+"""``soundact data verify|import-lerobot|export-lerobot|export-dp``: check a store; bridges to LeRobot v3.0 and Diffusion Policy."""
 
 from __future__ import annotations
 
 from . import CliError
+from .flags import COUNT, float_in, int_in
 
 
 def _import_lerobot(args) -> int:
@@ -49,9 +50,25 @@ def _export_dp(args) -> int:
     return 0
 
 
+def _verify(args) -> int:
+    from ..data.store import EpisodeStore
+
+    store = EpisodeStore.open(args.store)
+    store.verify(decode=not args.no_decode, silent_audio=args.silent_audio)
+    print(f"{store.path}: ok: {store.num_episodes} episodes, {store.num_steps} steps, audio {store.audio_channels} ch "
+          f"at {store.audio_rate} Hz; every rule of the format holds")
+    return 0
+
+
 def add_parser(sub) -> None:
-    p = sub.add_parser("data", help="dataset bridges: import from / export to LeRobot v3.0, export to Diffusion Policy")
+    p = sub.add_parser("data", help="datasets: verify a store; import from / export to LeRobot v3.0, export to Diffusion Policy")
     s = p.add_subparsers(dest="data_command", required=True)
+
+    v = s.add_parser("verify", help="check a soundact store against every rule of its format (what training checks first)")
+    v.add_argument("store", help="the soundact store (zarr folder)")
+    v.add_argument("--no-decode", action="store_true", help="check chunk files exist without decoding them (faster)")
+    v.add_argument("--silent-audio", action="store_true", help="allow episodes whose audio is all zeros")
+    v.set_defaults(func=_verify)
 
     i = s.add_parser("import-lerobot", help="a LeRobotDataset (v3.0 folder) plus per-episode WAV files -> a soundact store")
     i.add_argument("root", help="the LeRobot dataset folder (holding meta/info.json)")
@@ -59,7 +76,7 @@ def add_parser(sub) -> None:
     i.add_argument("--audio-dir", help="folder of one WAV per episode (not needed for a dataset soundact exported)")
     i.add_argument("--audio-pattern", default=None,
                    help="file name pattern inside --audio-dir (default episode_{episode_index:06d}.wav)")
-    i.add_argument("--audio-offset", type=float, default=0.0,
+    i.add_argument("--audio-offset", type=float_in(-3600, 3600), default=0.0,
                    help="seconds of episode time at which each WAV's first sample was recorded (default 0)")
     i.add_argument("--image-key", help="the camera feature (default: the first observation.images.* feature)")
     i.add_argument("--state-key", default="observation.state", help="the state feature (default observation.state)")
@@ -77,7 +94,7 @@ def add_parser(sub) -> None:
                    help="PNG frames in the parquet files (lossless) instead of mp4 (the default when PyAV is installed)")
     e.add_argument("--codec", default="libx264", help="video encoder (default libx264; LeRobot's own is libsvtav1)")
     e.add_argument("--pix-fmt", default="yuv420p", help="video pixel format (default yuv420p; yuv444p keeps colour detail)")
-    e.add_argument("--crf", type=int, default=18, help="video quality, lower is better (default 18; 0 is near lossless)")
+    e.add_argument("--crf", type=int_in(0, 63), default=18, help="video quality, lower is better (default 18; 0 is near lossless)")
     e.add_argument("--audio-format", choices=("float32", "int16"), default="float32", help="WAV sample format")
     e.add_argument("--task", help="task text of every episode (default: the store's meta 'task', else its folder name)")
     e.add_argument("--robot-type", help="info.json robot_type (default null)")
@@ -91,6 +108,6 @@ def add_parser(sub) -> None:
     d.add_argument("--state-key", default="state", help="default %(default)s")
     d.add_argument("--action-key", default="action", help="default %(default)s")
     d.add_argument("--audio-prefix", default="mic_", help="per-channel audio arrays <prefix>0, <prefix>1, ... (default mic_)")
-    d.add_argument("--samples-per-step", type=int, help="audio samples per row (default audio rate / control rate)")
+    d.add_argument("--samples-per-step", type=COUNT, help="audio samples per row (default audio rate / control rate)")
     d.add_argument("--overwrite", action="store_true", help="replace an existing replay buffer at OUT")
     d.set_defaults(func=_export_dp)

@@ -21,37 +21,23 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SoundactError
+from ..errors import DatasetError
+from .checks import check_rates
+from .layout import (
+    ALL_CHUNKS,
+    AUDIO_ARRAY,
+    AUDIO_CHUNK,
+    FORMAT,
+    IMAGE_CHUNK_BYTES,
+    LOWDIM_CHUNK,
+    REQUIRED_META,
+    STEP_ARRAYS,
+    UNWRITTEN,
+    VERSION,
+    WRITE_ALL,
+)
 
-FORMAT = "soundact-episodes"
-VERSION = 1
-
-# Per-step arrays, in the order they are written, with their on-disk dtype.
-STEP_ARRAYS: dict[str, str] = {
-    "image": "uint8",
-    "state": "float32",
-    "action": "float32",
-    "timestamp": "float64",
-    "audio_index": "int64",
-}
-AUDIO_ARRAY = "audio"
-# Fill value of the episode-end arrays: an entry that reads -1 was allocated by a resize but its chunk was
-# never written (an append interrupted at the commit point), so it is not committed.
-_UNWRITTEN = -1
-# Target uncompressed chunk size for images: small enough that a 2-step window reads little beyond itself.
-_IMAGE_CHUNK_BYTES = 1 << 18
-_LOWDIM_CHUNK = 1024
-_AUDIO_CHUNK = 1 << 16
-_REQUIRED_META = ("control_rate", "audio_rate")
-# Group attribute of stores whose writer wrote every chunk, all-fill-value ones included (zarr skips those by
-# default, and reads a missing chunk as fill values): in such a store a missing chunk file is always damage.
-_ALL_CHUNKS = "every_chunk_written"
-_WRITE_ALL = {"write_empty_chunks": True}
-
-
-class DatasetError(SoundactError, ValueError):
-    """A dataset that cannot be read or an episode that cannot be written; the message says where and why."""
-
+__all__ = ["AUDIO_ARRAY", "FORMAT", "STEP_ARRAYS", "VERSION", "DatasetError", "Episode", "EpisodeStore"]
 
 @dataclass
 class Episode:
@@ -129,9 +115,12 @@ class EpisodeStore:
         state_dim: int | None = None,
         action_dim: int | None = None,
         audio_channels: int | None = None,
-        overwrite: bool = False,
     ) -> EpisodeStore:
-        """Create an empty store at ``path``.
+        """Create an empty store at ``path``, which must not exist yet.
+
+        There is no ``overwrite``: deleting a store before its replacement is whole would lose it if the new one
+        then fails. To replace a store, create the new one in :func:`soundact.staging.staged_folder` and let it
+        swap the new store in when complete (as ``import_lerobot`` does).
 
         ``meta`` must give ``control_rate`` (Hz) and ``audio_rate`` (Hz); see the format doc for the rest.
         ``image_shape`` (H, W), ``state_dim``, ``action_dim`` and ``audio_channels`` fix the array shapes now;
@@ -139,35 +128,36 @@ class EpisodeStore:
         ``audio_channels``) or else from the first appended episode.
         """
         p = Path(path)
-        if p.exists() and not overwrite:
-            raise DatasetError(f"{p}: already exists (pass overwrite=True to replace it, or open it to append)")
+        if p.exists():
+            raise DatasetError(f"{p}: already exists (open it to append, or write the new store elsewhere)")
         if not isinstance(meta, dict):
             raise DatasetError(f"{p}: meta must be a dict, got {type(meta).__name__}")
         meta = _jsonable(meta, f"{p}: meta")
-        for key in _REQUIRED_META:
+        for key in REQUIRED_META:
             if key not in meta:
-                raise DatasetError(f"{p}: meta needs {key!r} (required: {', '.join(_REQUIRED_META)})")
+                raise DatasetError(f"{p}: meta needs {key!r} (required: {', '.join(REQUIRED_META)})")
             v = meta[key]
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
                 raise DatasetError(f"{p}: meta[{key!r}] must be a positive number, got {v!r}")
         if float(meta["audio_rate"]) != int(meta["audio_rate"]):
             raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
         meta["audio_rate"] = int(meta["audio_rate"])
+        check_rates(p, meta["control_rate"], meta["audio_rate"], DatasetError)
 
         shapes = _Shapes.from_args(p, meta, image_shape, state_dim, action_dim, audio_channels)
         zarr = _zarr()
         try:
-            group = zarr.open_group(str(p), mode="w" if overwrite else "w-")
+            group = zarr.open_group(str(p), mode="w-")
         except Exception as exc:  # noqa: BLE001 - re-raised with context
             raise DatasetError(f"{p}: cannot create the store: {exc}") from None
         group.create_group("data")
         mg = group.create_group("meta")
         for name in ("episode_ends", "audio_episode_ends"):
-            mg.create_array(name, shape=(0,), dtype="int64", chunks=(_LOWDIM_CHUNK,), fill_value=_UNWRITTEN,
-                            config=_WRITE_ALL)
+            mg.create_array(name, shape=(0,), dtype="int64", chunks=(LOWDIM_CHUNK,), fill_value=UNWRITTEN,
+                            config=WRITE_ALL)
         mg.attrs["episode_info"] = []
         shapes.update_meta(meta)
-        group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta, _ALL_CHUNKS: True})
+        group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta, ALL_CHUNKS: True})
         if shapes.complete:
             _create_data_arrays(group, shapes)
         return cls(p, group, "a")
@@ -214,7 +204,7 @@ class EpisodeStore:
         meta = attrs.get("meta")
         if not isinstance(meta, dict):
             raise DatasetError(f"{p}: zarr.json has no 'meta' attribute dict")
-        for key in _REQUIRED_META:
+        for key in REQUIRED_META:
             if key not in meta:
                 raise DatasetError(f"{p}: meta lacks {key!r}")
             v = meta[key]  # checked as create() checks them: the rates are read as numbers everywhere
@@ -223,6 +213,7 @@ class EpisodeStore:
         if meta["audio_rate"] != int(meta["audio_rate"]):
             raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
         self._meta = meta
+        check_rates(p, meta["control_rate"], meta["audio_rate"], DatasetError)  # else every window is nonsense
         ends = self._read_ends("episode_ends")
         audio_ends = self._read_ends("audio_episode_ends")
         n_ep = len(ends)
@@ -258,7 +249,7 @@ class EpisodeStore:
         if missing:
             raise DatasetError(f"{p}: missing array(s) {', '.join('data/' + m for m in missing)}")
         for n in names:
-            self._arrays[n] = data[n].with_config(_WRITE_ALL)
+            self._arrays[n] = data[n].with_config(WRITE_ALL)
         n_steps = int(ends[-1]) if n_ep else 0
         n_audio = int(audio_ends[-1]) if n_ep else 0
         for n in STEP_ARRAYS:
@@ -292,10 +283,10 @@ class EpisodeStore:
         vals = np.asarray(self._read(f"meta/{name}", arr, slice(None)), dtype=np.int64)
         # Trailing unwritten entries are an interrupted commit: not part of the dataset.
         k = len(vals)
-        while k and vals[k - 1] == _UNWRITTEN:
+        while k and vals[k - 1] == UNWRITTEN:
             k -= 1
         vals = vals[:k]
-        if np.any(vals == _UNWRITTEN):
+        if np.any(vals == UNWRITTEN):
             raise DatasetError(f"{self.path}: meta/{name} has unwritten entries in the middle: {vals.tolist()}")
         return vals
 
@@ -363,6 +354,16 @@ class EpisodeStore:
     def audio_channels(self) -> int | None:
         return self._shapes.audio_channels
 
+    @property
+    def every_chunk_written(self) -> bool:
+        """Whether the store was written with every chunk (then a missing chunk file is damage)."""
+        return bool(self._group.attrs.get(ALL_CHUNKS, False))
+
+    @property
+    def group(self) -> Any:
+        """The zarr group (for checks and bridges that read it directly)."""
+        return self._group
+
     def array(self, name: str) -> Any:
         """The zarr array ``data/<name>`` (for windowed reads). Only the committed prefix is meaningful."""
         if name not in self._arrays:
@@ -419,7 +420,7 @@ class EpisodeStore:
             raise DatasetError(f"{self.path}: {name!r} is not a per-step array ({', '.join(STEP_ARRAYS)})")
         if not 0 <= start <= stop <= self.num_steps:
             raise DatasetError(f"{self.path}: steps [{start}, {stop}) outside the dataset's {self.num_steps} steps")
-        return self._read(f"data/{name}", self.array(name), slice(start, stop), self._episodes_at("steps", start, stop))
+        return self._read(f"data/{name}", self.array(name), slice(start, stop), self.episodes_at("steps", start, stop))
 
     def read_audio(self, start: int, stop: int) -> np.ndarray:
         """Samples ``[start, stop)`` of the audio stream, float32 [C, stop - start]."""
@@ -428,7 +429,7 @@ class EpisodeStore:
                 f"{self.path}: audio samples [{start}, {stop}) outside the dataset's {self.num_audio_samples}"
             )
         return self._read(
-            "data/audio", self.array(AUDIO_ARRAY), (slice(None), slice(start, stop)), self._episodes_at("audio", start, stop)
+            "data/audio", self.array(AUDIO_ARRAY), (slice(None), slice(start, stop)), self.episodes_at("audio", start, stop)
         )
 
     def _read(self, name: str, arr: Any, index: Any, where: str = "") -> np.ndarray:
@@ -441,7 +442,7 @@ class EpisodeStore:
                 f"({type(exc).__name__}: {exc}); run EpisodeStore.open(path).verify() to list every bad chunk"
             ) from None
 
-    def _episodes_at(self, axis: str, start: int, stop: int) -> str:
+    def episodes_at(self, axis: str, start: int, stop: int) -> str:
         """'episode 3' / 'episodes 3-5': the committed episodes that rows (or samples) [start, stop) belong to."""
         ends = self._ends if axis == "steps" else self._audio_ends
         if stop <= start or not len(ends):
@@ -453,58 +454,17 @@ class EpisodeStore:
 
     # -- verification -------------------------------------------------------------------------------
     def verify(self, *, decode: bool = True, silent_audio: bool = False) -> None:
-        """Check that the committed data is really on disk, before a long job trusts it.
+        """Check that the committed data is on disk and says what the format promises, before a long job trusts it.
 
-        zarr reads a chunk whose file is missing as its fill value, so a deleted image or audio chunk would
-        train on black frames or silence without a word. This checks that every chunk file the committed
-        episodes need exists and (``decode=True``) decodes to its full shape, and, unless ``silent_audio``,
-        that no episode's audio is all zeros (what a deleted or never-written audio stream reads as).
-        A store written before every chunk was written (no ``every_chunk_written`` attribute) may lack all-zero
-        low-dim chunks legitimately; there only image and audio chunks must all exist.
-        Raises :class:`DatasetError` naming the array, the chunk file and the episodes it holds.
-        Cost: one stat per chunk, plus one read of the whole dataset when decoding.
+        Every chunk file the committed episodes need exists and (``decode=True``) decodes; the audio is finite, at
+        a float scale and (unless ``silent_audio``) not all zeros in any episode; timestamps, audio indices,
+        states and actions keep the format's rules. :mod:`soundact.data.checks` lists the rules.
+        Raises :class:`DatasetError` naming the array, the episode and the index (or chunk file).
+        Cost: one stat per chunk and one read of the low-dim arrays, plus one read of everything when decoding.
         """
-        if not self.num_episodes:
-            return
-        strict = bool(self._group.attrs.get(_ALL_CHUNKS, False))
-        heard = np.zeros(self.num_episodes, dtype=bool)
-        todo: list[tuple[str, Any, int, str]] = [
-            (f"meta/{n}", self._group["meta"][n], self.num_episodes, "episodes") for n in ("episode_ends", "audio_episode_ends")
-        ]
-        todo += [(f"data/{n}", self._arrays[n], self.num_steps, "steps") for n in STEP_ARRAYS]
-        todo.append(("data/audio", self._arrays[AUDIO_ARRAY], self.num_audio_samples, "audio"))
-        for name, arr, extent, axis in todo:
-            for index, coords, (lo, hi) in _chunks_over(arr, extent, axis):
-                key = arr.metadata.encode_chunk_key(coords)
-                file = self.path / arr.path / key
-                where = self._episodes_at(axis, lo, hi) if axis != "episodes" else f"episode ends {lo}-{hi - 1}"
-                unit = {"steps": "rows", "audio": "samples", "episodes": "entries"}[axis]
-                if not file.is_file() and (strict or name in ("data/image", "data/audio")):
-                    raise DatasetError(
-                        f"{self.path}: {name}: chunk file {arr.path}/{key} ({unit} {lo}-{hi - 1}, {where}) is missing; zarr would "
-                        f"read it as {arr.fill_value} everywhere. Restore it or re-record those episodes"
-                    )
-                if not decode:
-                    continue
-                try:
-                    block = np.asarray(arr[index])
-                except Exception as exc:  # noqa: BLE001 - codec errors of every kind
-                    raise DatasetError(
-                        f"{self.path}: {name}: chunk file {arr.path}/{key} ({unit} {lo}-{hi - 1}, {where}) cannot be decoded "
-                        f"(truncated or corrupt): {type(exc).__name__}: {exc}"
-                    ) from None
-                if axis == "audio":
-                    loud = np.flatnonzero(np.any(block != 0, axis=0)) + lo
-                    if loud.size:
-                        heard[np.unique(np.searchsorted(self._audio_ends, loud, side="right"))] = True
-        if decode and not silent_audio and not heard.all():
-            bad = np.flatnonzero(~heard).tolist()
-            shown = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
-            raise DatasetError(
-                f"{self.path}: data/audio is all zeros (or empty) in {len(bad)} of {self.num_episodes} episodes ({shown}): "
-                "microphones never record exact digital silence for a whole episode, so the audio was lost or never "
-                "written. Re-record those episodes (or train a policy without audio)"
-            )
+        from .checks import verify_store
+
+        verify_store(self, decode=decode, silent_audio=silent_audio)
 
     # -- appending ----------------------------------------------------------------------------------
     def append_episode(
@@ -733,42 +693,25 @@ class _Shapes:
             meta["audio_channels"] = self.audio_channels
 
 
-def _chunks_over(arr: Any, extent: int, axis: str):
-    """(index, chunk coords, (lo, hi)) of each chunk of ``arr`` that holds part of the first ``extent`` entries
-    along its step axis (axis 0; axis 1 for the channel-first audio). The other axes are whole."""
-    ax = 1 if axis == "audio" else 0
-    for other in range(arr.ndim):
-        if other != ax and arr.shape[other] > arr.chunks[other]:
-            raise DatasetError(f"{arr.path}: chunked along axis {other}, which this format never writes")
-    size = arr.chunks[ax]
-    for k in range(-(-extent // size)):
-        lo, hi = k * size, min((k + 1) * size, extent)
-        coords = [0] * arr.ndim
-        coords[ax] = k
-        index = [slice(None)] * arr.ndim
-        index[ax] = slice(lo, hi)
-        yield tuple(index), tuple(coords), (lo, hi)
-
-
 def _create_data_arrays(group: Any, sh: _Shapes) -> dict[str, Any]:
     assert sh.image_shape is not None  # the caller checked sh.complete
     h, w = sh.image_shape
-    frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
+    frames = max(1, IMAGE_CHUNK_BYTES // (h * w * 3))
     specs = {
         "image": ((0, h, w, 3), (frames, h, w, 3)),
-        "state": ((0, sh.state_dim), (_LOWDIM_CHUNK, sh.state_dim)),
-        "action": ((0, sh.action_dim), (_LOWDIM_CHUNK, sh.action_dim)),
-        "timestamp": ((0,), (_LOWDIM_CHUNK,)),
-        "audio_index": ((0,), (_LOWDIM_CHUNK,)),
+        "state": ((0, sh.state_dim), (LOWDIM_CHUNK, sh.state_dim)),
+        "action": ((0, sh.action_dim), (LOWDIM_CHUNK, sh.action_dim)),
+        "timestamp": ((0,), (LOWDIM_CHUNK,)),
+        "audio_index": ((0,), (LOWDIM_CHUNK,)),
     }
     data = group["data"]
     out = {}
     for name, (shape, chunks) in specs.items():
         out[name] = data.create_array(
-            name, shape=shape, dtype=STEP_ARRAYS[name], chunks=chunks, fill_value=0, config=_WRITE_ALL
+            name, shape=shape, dtype=STEP_ARRAYS[name], chunks=chunks, fill_value=0, config=WRITE_ALL
         )
     out[AUDIO_ARRAY] = data.create_array(
-        AUDIO_ARRAY, shape=(sh.audio_channels, 0), dtype="float32", chunks=(sh.audio_channels, _AUDIO_CHUNK),
-        fill_value=0, config=_WRITE_ALL,
+        AUDIO_ARRAY, shape=(sh.audio_channels, 0), dtype="float32", chunks=(sh.audio_channels, AUDIO_CHUNK),
+        fill_value=0, config=WRITE_ALL,
     )
     return out
