@@ -50,6 +50,18 @@ def test_non_finite_weights_are_refused(good, tmp_path, value, what):
     assert str(path) in msg and name in msg and what in msg and "non-finite" in msg
 
 
+@pytest.mark.parametrize("edit, problem", [
+    (lambda t: t.update({"normalizer.action_max": t["normalizer.action_max"] + 1.2e28}), r"reaches 1\.2e\+28, beyond"),
+    (lambda t: t.update({"normalizer.state_min": torch.full_like(t["normalizer.state_min"], -3e38)}), r"'state'"),
+    (lambda t: t.update({"normalizer.action_min": t["normalizer.action_max"] + 1.0}), r"inverted in dimension 0"),
+])
+def test_a_normaliser_range_no_dataset_could_give_is_refused(good, tmp_path, edit, problem):
+    tensors = dict(good[1])
+    edit(tensors)
+    with pytest.raises(CheckpointError, match=problem):
+        load_policy(rewrite(tmp_path, good, tensors=tensors))
+
+
 def test_an_embedded_spec_that_is_not_yaml_is_refused(good, tmp_path):
     path = rewrite(tmp_path, good, meta={**good[2], "spec": "name: [unclosed\nwidth: 8\n"})
     with pytest.raises(CheckpointError, match=r"embedded spec is not valid YAML at line \d+, column \d+") as err:

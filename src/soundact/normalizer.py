@@ -140,6 +140,14 @@ class Normalizer(nn.Module):
         scale, offset = self._scale_offset(key, x)
         return (x - offset) / scale
 
+    def bounds(self, key: str, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """The values of ``key`` that normalise into ``[-1 - 2 * margin, 1 + 2 * margin]``: the fitted range widened
+        by ``margin`` of itself on each side (a flat dimension, whose scale is 1, by ``1 + 2 * margin`` units)."""
+        edge = torch.full((2, self.dims[key]), 1.0 + 2.0 * margin, dtype=torch.float64)
+        edge[0] *= -1
+        lo_hi = self.unnormalize(key, edge.to(getattr(self, f"{key}_min").device)).cpu().numpy()
+        return lo_hi[0], lo_hi[1]
+
     @staticmethod
     def _tensor(x: Any) -> torch.Tensor:
         if isinstance(x, torch.Tensor):

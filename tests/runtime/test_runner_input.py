@@ -145,3 +145,43 @@ def test_a_chunk_of_the_wrong_shape_is_refused(make_policy, make_obs, monkeypatc
     with pytest.raises(UnsafeActionError, match="predicted shape \\[16, 2\\], expected \\[16, 3\\]"):
         PolicyRunner(policy).select_action(make_obs(0))
 
+
+
+def _shifted_head(policy, normalised: float):
+    """Make the head predict ``normalised`` (in the normaliser's [-1, 1] space) for every action."""
+    def predict(batch, generator=None):
+        shape = (batch["state"].shape[0], policy.spec.action.horizon, policy.spec.action.dim)
+        return policy.normalizer.unnormalize("action", torch.full(shape, normalised))
+
+    policy.predict_action_chunk = predict
+    return policy
+
+
+@pytest.mark.parametrize("runner_cls", [PolicyRunner, AsyncPolicyRunner])
+def test_an_action_far_outside_the_trained_range_is_refused(make_policy, make_obs, runner_cls):
+    from soundact.runtime.runner import ACTION_MARGIN
+
+    policy = make_policy()
+    lo, hi = (policy.normalizer.action_min.numpy(), policy.normalizer.action_max.numpy())
+    runner = runner_cls(_shifted_head(policy, 1.0 + 2 * ACTION_MARGIN + 0.2))  # 10 % of the range past the band
+    try:
+        with pytest.raises(UnsafeActionError, match=r"step 0 predicts action\[0\] = .*outside \[.*\] \(the trained "
+                                                    r"range widened by 25% each side\); 16 of 16 steps"):
+            runner.select_action(make_obs(0))
+        assert not runner._actions
+    finally:
+        if isinstance(runner, AsyncPolicyRunner):
+            runner.close()
+    # inside the band (the range itself, and a little past it) passes unchanged
+    for normalised in (1.0, -1.0, 1.0 + ACTION_MARGIN):
+        a = PolicyRunner(_shifted_head(make_policy(), normalised)).select_action(make_obs(0))
+        want = (hi + lo) / 2 + normalised * (hi - lo) / 2
+        np.testing.assert_allclose(a, want, rtol=1e-5, atol=1e-7)
+
+
+def test_the_real_sampler_stays_inside_the_band(make_policy, make_obs):
+    runner = PolicyRunner(make_policy())  # random weights: the clipped sampler keeps to the fitted range
+    lo, hi = runner.action_bounds
+    for step in range(3):
+        a = runner.select_action(make_obs(step))
+        assert ((a >= lo) & (a <= hi)).all()

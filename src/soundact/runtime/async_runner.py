@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import RunnerConfigError
+from .errors import RunnerClosedError, RunnerConfigError
 from .runner import ChunkRecord, PolicyRunner
 
 
@@ -114,7 +114,7 @@ class AsyncPolicyRunner(PolicyRunner):
 
     def _request(self, step: int) -> None:
         if self._executor is None:
-            raise RuntimeError("AsyncPolicyRunner was closed; build a new one")
+            raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         snap = self.snapshot()
         self._pending = _Pending(self._executor.submit(self._work, snap), step, time.perf_counter())
 
@@ -140,7 +140,7 @@ class AsyncPolicyRunner(PolicyRunner):
         """A chunk for the current history, predicted in the worker thread (waits for it)."""
         self._drain()
         if self._executor is None:
-            raise RuntimeError("AsyncPolicyRunner was closed; build a new one")
+            raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         t0 = time.perf_counter()
         chunk, t_ready = self._executor.submit(self._work, self.snapshot()).result()
         self.records.append(ChunkRecord(index=len(self.records), requested_at_step=max(self.steps - 1, 0),

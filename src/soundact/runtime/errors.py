@@ -1,7 +1,7 @@
 """The runtime's errors: what a robot loop catches to stop the arm safely.
 
 Bad input is an :class:`ObservationError` (the policy's own error for observations that do not fit its spec);
-a predicted chunk that must not reach the arm (NaN/Inf, wrong shape) is an :class:`UnsafeActionError`.
+a predicted chunk that must not reach the arm (NaN/Inf, out of range, wrong shape) is an :class:`UnsafeActionError`.
 Both are :class:`soundact.SoundactError` and ``ValueError``.
 """
 
@@ -16,10 +16,14 @@ class AudioInputError(ObservationError):
 
 
 class UnsafeActionError(SoundactError, ValueError):
-    """A predicted chunk that must not be executed (NaN/Inf values or a wrong shape)."""
+    """A predicted chunk that must not be executed (NaN/Inf values, out of the trained range, or a wrong shape)."""
 
 
-__all__ = ["AudioInputError", "ObservationError", "UnsafeActionError"]
+class RunnerClosedError(SoundactError, RuntimeError):
+    """A runner used after :meth:`close`: its background worker is gone."""
+
+
+__all__ = ["AudioInputError", "ObservationError", "RunnerClosedError", "UnsafeActionError"]
 
 
 class RunnerConfigError(SoundactError, ValueError):

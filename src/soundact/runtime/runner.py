@@ -5,7 +5,9 @@ an episode's start), a :class:`StereoRingBuffer` of the audio, and a queue of pl
 queue is empty it predicts a chunk of ``horizon`` steps and queues the first ``n_action_steps``.
 
 An observation is checked whole before anything is stored: a refused one (:class:`ObservationError`) leaves
-the runner as it was. A predicted chunk with NaN/Inf is refused (:class:`UnsafeActionError`) and never queued.
+the runner as it was. A predicted chunk with NaN/Inf, or with an action beyond the range the policy was trained on
+(the normaliser's range widened by :data:`ACTION_MARGIN` of itself on each side), is refused
+(:class:`UnsafeActionError`) and never queued.
 This runner predicts in the caller's thread (evaluation uses it); :class:`~.async_runner.AsyncPolicyRunner`
 predicts in the background so a robot's control loop does not stall.
 """
@@ -23,6 +25,11 @@ import torch
 from ..data.images import to_policy_images
 from .audio_buffer import StereoRingBuffer, check_sample_rate
 from .errors import ObservationError, RunnerConfigError, UnsafeActionError
+
+# How far beyond the trained action range a predicted action may go before it is refused, as a fraction of the
+# range on each side. The diffusion heads clip to the range itself; an MLP head may extrapolate a little. A policy
+# whose actions leave this band is broken (a damaged normaliser, a diverged head), not exploring.
+ACTION_MARGIN = 0.25
 
 
 @dataclass
@@ -102,6 +109,8 @@ class PolicyRunner:
         self.uses_audio = policy.audio is not None
         self.autocast_bf16 = autocast_bf16
         self.seed = seed
+        norm = getattr(policy, "normalizer", None)  # a stand-in policy (tests, a user's wrapper) may have none
+        self.action_bounds = norm.bounds("action", ACTION_MARGIN) if norm is not None and norm.is_fitted else None
         self.reset()
 
     def reset(self) -> None:
@@ -220,6 +229,17 @@ class PolicyRunner:
                 f"chunk {index}: the policy predicted NaN/Inf actions at steps {np.flatnonzero(bad).tolist()} of "
                 f"{a.horizon}; nothing was sent to the arm (check the checkpoint's weights and normaliser)"
             )
+        if self.action_bounds is not None:
+            lo, hi = self.action_bounds
+            out = (chunk < lo) | (chunk > hi)
+            if out.any():
+                step, d = (int(i) for i in np.argwhere(out)[0])
+                raise UnsafeActionError(
+                    f"chunk {index}: step {step} predicts action[{d}] = {chunk[step, d]:.4g}, outside "
+                    f"[{lo[d]:.4g}, {hi[d]:.4g}] (the trained range widened by {ACTION_MARGIN:.0%} each side); "
+                    f"{int(out.any(axis=1).sum())} of {a.horizon} steps are out of range, nothing was sent to the "
+                    "arm (check the checkpoint's normaliser and the data it was trained on)"
+                )
         return chunk
 
     def predict_chunk(self) -> np.ndarray:
