@@ -1,6 +1,10 @@
 """Exact resume: training killed with SIGKILL at random moments (once in the middle of a checkpoint write) and
 resumed each time ends with the weights of an uninterrupted run, bit for bit; no checkpoint on disk is ever
-unreadable. Also: the random states a checkpoint holds, and validation on held-out episodes."""
+unreadable. Also: the random states a checkpoint holds, and validation on held-out episodes.
+
+Bit-identity is a promise on one machine: the killed runs and the reference run here, side by side. The same
+seed on another CPU kind (another vendor or instruction set) rounds differently and gives other weights, so no
+test compares weights against values written elsewhere."""
 
 from __future__ import annotations
 

@@ -105,3 +105,56 @@ def test_the_rig_files_in_the_docs_are_valid():
         parse_rig(b, "docs/robot.md")
     interface = next(b for b in blocks if "kind" not in b)  # the UMC404HD audio section
     parse_rig({**full[0], **interface}, "docs/robot.md")
+
+
+SAFETY_OFF = [  # values that would switch a safety off or crash a loop; YAML spells infinity .inf
+    ({"camera": {"kind": "opencv", "device": 0, "timeout_s": float("inf")}}, r"camera.timeout_s"),
+    ({"camera": {"kind": "opencv", "device": 0, "timeout_s": 60}}, r"camera.timeout_s: .*less than or equal to 5"),
+    ({"limits": {"max_speed": float("inf")}}, r"limits.max_speed"),
+    ({"limits": {"max_axis_speed": float("inf")}}, r"limits.max_axis_speed"),
+    ({"limits": {"max_rotation_speed": float("nan")}}, r"limits.max_rotation_speed"),
+    ({"limits": {"max_speed": 40.0}}, r"limits.max_speed: .*less than or equal to 3"),
+    ({"sync": {"control_rate": 0}}, r"sync: .*control_rate must be a finite number in \(0, 1000\], got 0"),
+    ({"sync": {"control_rate": float("inf")}}, r"sync"),
+    ({"sync": {"latency": {"audio": float("nan")}}}, r"sync"),
+    ({"audio": {"kind": "two_devices", "left": {"device": "L", "offset_s": float("nan")}, "right": {"device": "R"}}},
+     r"audio.two_devices.left.offset_s|audio.left.offset_s"),
+    ({"startup_timeout_s": float("inf")}, r"startup_timeout_s"),
+    ({"arm": {"kind": "ur", "host": "x", "speed": float("inf")}}, r"arm.*speed"),
+]
+
+
+@pytest.mark.parametrize("change, match", SAFETY_OFF)
+def test_values_that_switch_a_safety_off_are_refused(write_rig, change, match):
+    with pytest.raises(RigError, match=match) as info:
+        load_rig(write_rig({**REAL, **change}))
+    assert "rig.yaml" in str(info.value)
+
+
+@pytest.mark.parametrize("sim, match", [({"image_size": 1000}, r"sim.image_size: .*640"),
+                                        ({"max_steps": 0}, r"sim.max_steps"), ({"episodes": -1}, r"sim.episodes")])
+def test_sim_rig_sizes_and_counts_have_ranges(sim, match):
+    with pytest.raises(RigError, match=match):
+        parse_rig({"kind": "sim", "sim": sim}, "sim.yaml")
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "x.safetensors", "--rig", "r.yaml", "--episodes", "-1"], "--episodes"),
+    (["run", "x.safetensors", "--rig", "r.yaml", "--max-steps", "0"], "--max-steps"),
+    (["record", "--rig", "r.yaml", "--out", "o.zarr", "--episodes", "0"], "--episodes"),
+    (["eval", "x.safetensors", "--image-size", "1000"], "--image-size"),
+    (["eval", "x.safetensors", "--episodes", "0"], "--episodes"),
+    (["train", "ours", "--data", "d.zarr", "--workers", "-1"], "--workers"),
+    (["sim", "collect", "--out", "o.zarr", "--episodes", "0"], "--episodes"),
+    (["data", "import-lerobot", "lr", "--out", "o.zarr", "--audio-offset", "nan"], "--audio-offset"),
+])
+def test_numeric_flags_out_of_range_are_one_line_errors_before_anything_runs(argv, flag, capsys, tmp_path,
+                                                                             monkeypatch):
+    from soundact.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and f"argument {flag}: expected " in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

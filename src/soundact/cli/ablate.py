@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import SoundactError
+from .flags import COUNT, float_in, int_in
 
 
 def run(args) -> int:
@@ -59,35 +60,17 @@ def run_claims(extra: list[str]) -> int:
     return subprocess.call(cmd, cwd=root)
 
 
-def _positive(text: str) -> int:
-    n = _count(text)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return n
-
-
-def _count(text: str) -> int:
-
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
-    return n
-
-
 def add_parser(sub) -> None:
     p = sub.add_parser("ablate", help="run the ablation matrix of Table I (resumable), or its claims as tests")
     p.add_argument("--data", help="episode dataset to train on (required, except with --claims)")
     p.add_argument("--out", default="runs/ablation", help="folder for runs, table and plot")
     p.add_argument("--specs", help="folder of the Table I spec files (default: the built-in ones)")
     p.add_argument("--profile", help="profile overlaid on every spec: a YAML path or a built-in name (cpu on a CPU)")
-    p.add_argument("--seeds", type=int, default=3, help="training seeds per spec (the paper: 3)")
+    p.add_argument("--seeds", type=COUNT, default=3, help="training seeds per spec (the paper: 3)")
     p.add_argument("--only", nargs="+", help="only rows of these spec names")
-    p.add_argument("--max-steps", type=int, help="cap optimizer steps per run")
-    p.add_argument("--episodes", type=int, help="cap the fixed evaluation episodes per setting (the paper: 10)")
-    p.add_argument("--fresh-episodes", type=_count, default=40, metavar="N",
+    p.add_argument("--max-steps", type=COUNT, help="cap optimizer steps per run")
+    p.add_argument("--episodes", type=COUNT, help="cap the fixed evaluation episodes per setting (the paper: 10)")
+    p.add_argument("--fresh-episodes", type=int_in(0), default=40, metavar="N",
                    help="in distribution, N more episodes per seed drawn like the training ones, with seeds "
                         "the dataset never used (0: only the fixed ten)")
     p.add_argument("--device")
@@ -97,10 +80,10 @@ def add_parser(sub) -> None:
                         "Ray cluster (ray; pip install \"soundact[ray]\")")
     p.add_argument("--ray-address", metavar="ADDRESS",
                    help="with --executor ray: a running cluster's address (default: start a local one)")
-    p.add_argument("--cpus-per-task", type=_positive, metavar="N",
+    p.add_argument("--cpus-per-task", type=COUNT, metavar="N",
                    help="torch threads per task; with ray also the CPUs each task asks for (ray default: 1; "
                         "local default: torch's own)")
-    p.add_argument("--gpus-per-task", type=float, default=0.0, metavar="G",
+    p.add_argument("--gpus-per-task", type=float_in(0, 64), default=0.0, metavar="G",
                    help="with --executor ray: GPUs each task asks for (e.g. 1 with --device cuda)")
     p.add_argument("--claims", action="store_true",
                    help="instead of the matrix, run the paper's claims as a test suite at toy scale "

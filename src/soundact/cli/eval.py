@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import CliError, add_inference_flags, apply_inference_flags
+from .flags import COUNT, IMAGE_SIZE
 
 
 def run(args) -> int:
@@ -34,9 +35,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a checkpoint on the simulator's settings (SR and PSR)")
     p.add_argument("checkpoint", help="model.safetensors, or the run folder holding it")
     p.add_argument("--setting", default="in_distribution", choices=[*SETTINGS, "all"])
-    p.add_argument("--episodes", type=int, help="only the first N scenarios of the setting")
-    p.add_argument("--n-action-steps", type=int, help="steps executed per predicted chunk (default: the spec's)")
-    p.add_argument("--image-size", type=int, help="render size (default: the policy's image size)")
+    p.add_argument("--episodes", type=COUNT, help="only the first N scenarios of the setting")
+    p.add_argument("--n-action-steps", type=COUNT, help="steps executed per predicted chunk (default: the spec's)")
+    p.add_argument("--image-size", type=IMAGE_SIZE, help="render size (default: the policy's image size)")
     p.add_argument("--video", metavar="FILE",
                    help="save the first episode here: FILE.mp4 is the wrist view with the stereo track the policy "
                         "heard and L/R level meters (needs PyAV: pip install av); FILE.gif, or no PyAV, a GIF "

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import CliError, add_inference_flags, apply_inference_flags
+from .flags import COUNT, SEED
 
 
 def _prompt(i: int) -> None:
@@ -70,8 +71,8 @@ def add_parser(sub) -> None:
     p.add_argument("--rig", required=True, help="rig file (YAML): devices, latencies, workspace, limits")
     p.add_argument("--async", dest="use_async", action="store_true",
                    help="predict the next chunk in the background (AsyncPolicyRunner)")
-    p.add_argument("--episodes", type=int, help="sim: the first N scenarios; real: episodes to run (default 1)")
-    p.add_argument("--max-steps", type=int, help="steps per episode (real default: one minute)")
+    p.add_argument("--episodes", type=COUNT, help="sim: the first N scenarios; real: episodes to run (default 1)")
+    p.add_argument("--max-steps", type=COUNT, help="steps per episode (real default: one minute)")
     p.add_argument("--out", help="folder for the run-<setting>.json report (sim rig)")
     p.add_argument("--device", default="cpu")
     add_inference_flags(p)
@@ -82,10 +83,10 @@ def add_parser(sub) -> None:
     r = sub.add_parser("record", help="record demonstrations from a rig into an episode store (synchronised)")
     r.add_argument("--rig", required=True, help="rig file (YAML)")
     r.add_argument("--out", required=True, help="dataset folder (zarr); an existing one is appended to")
-    r.add_argument("--episodes", type=int, default=1)
+    r.add_argument("--episodes", type=COUNT, default=1)
     r.add_argument("--scripted", action="store_true", help="sim rig: the scripted expert demonstrates")
-    r.add_argument("--max-steps", type=int, help="steps per episode (real default: 30 s)")
-    r.add_argument("--seed", type=int, default=0, help="sim rig: episode i plays scenario seed SEED + i")
+    r.add_argument("--max-steps", type=COUNT, help="steps per episode (real default: 30 s)")
+    r.add_argument("--seed", type=SEED, default=0, help="sim rig: episode i plays scenario seed SEED + i")
     r.add_argument("--discard-partial", action="store_true",
                    help="drop an episode cut short by a failure or Ctrl-C (default: keep it, flagged partial)")
     r.add_argument("--no-prompt", action="store_true", help="do not wait for Enter before each real episode")

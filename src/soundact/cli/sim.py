@@ -5,22 +5,19 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import CliError
+from .flags import COUNT, IMAGE_SIZE, SEED
 
 
 def _collect(args) -> int:
-    from ..data.store import DatasetError
-    from ..sim.collect import CollectError, collect
+    from ..sim.collect import collect
 
     env_kwargs = {}
     if args.distractor_dir:
         env_kwargs["distractor_dir"] = args.distractor_dir
-    try:
-        store = collect(
-            args.out, args.episodes, image_size=args.image_size, seed=args.seed, setting=args.setting,
-            env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides,
-        )
-    except (CollectError, DatasetError, ValueError) as exc:
-        raise CliError(str(exc)) from None
+    store = collect(  # its errors (SimError, DatasetError) are SoundactErrors: one line from main()
+        args.out, args.episodes, image_size=args.image_size, seed=args.seed, setting=args.setting,
+        env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides,
+    )
     failed = sum(not store.episode_info(i).get("success", True) for i in range(store.num_episodes))
     print(f"{store.path}: {store.num_episodes} episodes, {store.num_steps} steps" + (f", {failed} failed" if failed else ""))
     return 0
@@ -62,9 +59,9 @@ def add_parser(sub) -> None:
 
     c = s.add_parser("collect", help="write expert episodes to a dataset (resumes an interrupted run)")
     c.add_argument("--out", required=True, help="dataset folder (zarr); an existing one is continued")
-    c.add_argument("--episodes", type=int, default=80, help="episodes in total (default 80, as in the paper)")
-    c.add_argument("--image-size", type=int, default=224, help="wrist image side in pixels (default 224)")
-    c.add_argument("--seed", type=int, default=0, help="episode i comes from seed SEED + i (default 0)")
+    c.add_argument("--episodes", type=COUNT, default=80, help="episodes in total (default 80, as in the paper)")
+    c.add_argument("--image-size", type=IMAGE_SIZE, default=224, help="wrist image side in pixels (default 224)")
+    c.add_argument("--seed", type=SEED, default=0, help="episode i comes from seed SEED + i (default 0)")
     c.add_argument("--setting", choices=SETTINGS, default="in_distribution", help="scenario distribution")
     c.add_argument("--distractor-dir", help="a folder of WAV files (ESC-50 layout or plain) for distractor sounds")
     c.add_argument("--sides", choices=["alternate", "random"], default="alternate",
@@ -74,16 +71,16 @@ def add_parser(sub) -> None:
     c.set_defaults(func=_collect)
 
     b = s.add_parser("bench", help="environment steps per second by component; writes a table (and a plot)")
-    b.add_argument("--steps", type=int, default=200, help="steps per configuration and repeat (default 200)")
-    b.add_argument("--repeats", type=int, default=3, help="round-robin repeats; the median is reported (default 3)")
-    b.add_argument("--resets", type=int, default=3, help="resets timed per configuration (default 3)")
+    b.add_argument("--steps", type=COUNT, default=200, help="steps per configuration and repeat (default 200)")
+    b.add_argument("--repeats", type=COUNT, default=3, help="round-robin repeats; the median is reported (default 3)")
+    b.add_argument("--resets", type=COUNT, default=3, help="resets timed per configuration (default 3)")
     b.add_argument("--out", default="bench/sim_speed.md", help="markdown table (default bench/sim_speed.md)")
     b.add_argument("--plot", default="docs/img/sim_speed.png", help="bar chart PNG ('' for none)")
     b.set_defaults(func=_bench)
 
     r = s.add_parser("render", help="figure of wrist views along an expert episode")
     r.add_argument("--out", default="docs/img/sim_wrist.png")
-    r.add_argument("--image-size", type=int, default=224)
+    r.add_argument("--image-size", type=IMAGE_SIZE, default=224)
     r.set_defaults(func=_render)
 
     lv = s.add_parser("levels", help="figure of the two channels' levels as the arm sweeps past the clock")

@@ -85,6 +85,28 @@ class SyncConfig:
     #: append the next gripper value to each action
     gripper_in_action: bool = False
 
+    def __post_init__(self) -> None:
+        """Every number within a range that makes physical sense (a rate of 0 divides by zero, a NaN latency
+        shifts every stream by NaN), checked when the config is made, before any recording is touched."""
+        def number(name: str, value, lo: float, hi: float, *, open_lo: bool = False) -> None:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+                and (lo < value if open_lo else lo <= value) and value <= hi
+            if not ok:
+                raise SyncError(f"SyncConfig.{name} must be a finite number in {'(' if open_lo else '['}{lo:g}, "
+                                f"{hi:g}], got {value!r}")
+
+        number("control_rate", self.control_rate, 0, 1000, open_lo=True)
+        for key, value in dict(self.latency).items():
+            number(f"latency[{key!r}]", value, -5, 5)
+        for key, value in dict(self.max_gap).items():
+            number(f"max_gap[{key!r}]", value, 0, 60, open_lo=True)
+        if self.audio_jitter is not None:
+            number("audio_jitter", self.audio_jitter, 0, 10)
+        number("audio_max_gap", self.audio_max_gap, 0, 10)
+        if self.audio_rate is not None:
+            number("audio_rate", self.audio_rate, 1000, 768000)
+        number("audio_pre_roll", self.audio_pre_roll, 0, 60)
+
 
 @dataclass
 class SyncedEpisode:

@@ -28,12 +28,13 @@ from .errors import RigError
 if TYPE_CHECKING:
     _SyncModel = SyncConfig  # the same fields, to a type checker
 else:
-    _SyncModel = pydantic_dataclass(config=ConfigDict(extra="forbid"))(SyncConfig)
+    _SyncModel = pydantic_dataclass(config=ConfigDict(extra="forbid", allow_inf_nan=False))(SyncConfig)
 STREAMS = ("video", "audio", "pose", "gripper")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # no NaN or infinity anywhere: an infinite timeout or speed limit would switch that safety off
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class InterfaceAudio(_Strict):
@@ -42,8 +43,8 @@ class InterfaceAudio(_Strict):
     kind: Literal["interface"] = "interface"
     device: int | str = Field(description="device index or (part of) its name")
     channels: tuple[int, int] = Field((1, 2), description="the interface's inputs (1-based) for left and right")
-    sample_rate: int = Field(48000, ge=8000)
-    block_size: int = Field(480, ge=16, description="frames per callback")
+    sample_rate: int = Field(48000, ge=8000, le=768000)
+    block_size: int = Field(480, ge=16, le=65536, description="frames per callback")
 
     @field_validator("channels")
     @classmethod
@@ -56,7 +57,7 @@ class InterfaceAudio(_Strict):
 class Mic(_Strict):
     device: int | str
     channel: int = Field(1, ge=1, description="input (1-based) of this device")
-    offset_s: float = Field(0.0, description="extra lag of this mic's stamps (s), measured with the clap test")
+    offset_s: float = Field(0.0, ge=-1, le=1, description="extra lag of this mic's stamps (s), measured with the clap test")
 
 
 class TwoMicsAudio(_Strict):
@@ -65,18 +66,18 @@ class TwoMicsAudio(_Strict):
     kind: Literal["two_devices"] = "two_devices"
     left: Mic
     right: Mic
-    sample_rate: int = Field(48000, ge=8000)
-    block_size: int = Field(480, ge=16)
-    drift_window_s: float = Field(10.0, gt=1, description="sliding window of the rate estimate, s")
+    sample_rate: int = Field(48000, ge=8000, le=768000)
+    block_size: int = Field(480, ge=16, le=65536)
+    drift_window_s: float = Field(10.0, gt=1, le=3600, description="sliding window of the rate estimate, s")
 
 
 class CameraConfig(_Strict):
     kind: Literal["opencv", "realsense"]
     device: int | str = Field(0, description="OpenCV index or path; RealSense serial number ('' = the only one)")
-    width: int = Field(640, ge=16)
-    height: int = Field(480, ge=16)
-    fps: int = Field(30, ge=1)
-    timeout_s: float = Field(0.5, gt=0, description="no frame for this long is a failure (safe stop)")
+    width: int = Field(640, ge=16, le=8192)
+    height: int = Field(480, ge=16, le=8192)
+    fps: int = Field(30, ge=1, le=1000)
+    timeout_s: float = Field(0.5, gt=0, le=5, description="no frame for this long is a failure (safe stop), at most 5 s")
 
 
 class ArmConfig(_Strict):
@@ -84,9 +85,9 @@ class ArmConfig(_Strict):
     host: str = Field(description="the arm's IP address (Franka FCI / UR controller)")
     dynamics_factor: float = Field(0.1, gt=0, le=1, description="franka: relative dynamics factor")
     gripper: bool = Field(True, description="franka: read the gripper width")
-    gripper_max_width: float = Field(0.08, gt=0, description="franka: the width that reads as 1 (open)")
-    speed: float = Field(0.25, gt=0, description="ur: moveL speed, m/s")
-    acceleration: float = Field(1.2, gt=0, description="ur: moveL acceleration, m/s^2")
+    gripper_max_width: float = Field(0.08, gt=0, le=1, description="franka: the width that reads as 1 (open), m")
+    speed: float = Field(0.25, gt=0, le=3, description="ur: moveL speed, m/s")
+    acceleration: float = Field(1.2, gt=0, le=20, description="ur: moveL acceleration, m/s^2")
 
 
 class Workspace(_Strict):
@@ -103,17 +104,18 @@ class Workspace(_Strict):
 
 
 class Limits(_Strict):
-    max_speed: float | None = Field(0.25, gt=0, description="end-effector speed (norm), m/s")
-    max_axis_speed: float | None = Field(None, gt=0, description="speed along each axis, m/s")
-    max_rotation_speed: float | None = Field(0.5, gt=0, description="rad/s (for actions with a rotation)")
+    # the upper bounds are above what the arms soundact drives can do (Franka: 1.7 m/s, 2.5 rad/s; UR: ~3 m/s)
+    max_speed: float | None = Field(0.25, gt=0, le=3, description="end-effector speed (norm), m/s")
+    max_axis_speed: float | None = Field(None, gt=0, le=3, description="speed along each axis, m/s")
+    max_rotation_speed: float | None = Field(0.5, gt=0, le=6.3, description="rad/s (for actions with a rotation)")
     on_limit: Literal["clamp", "stop"] = Field("clamp", description="clamp a command to the limits (logged), or stop")
 
 
 class SimSection(_Strict):
     setting: str = "in_distribution"
-    episodes: int | None = Field(None, ge=1, description="the first N scenarios of the setting (default all)")
-    max_steps: int | None = Field(None, ge=1, description="episode time limit in steps (default the env's 280)")
-    image_size: int | None = Field(None, ge=16, description="render size (default the policy's)")
+    episodes: int | None = Field(None, ge=1, le=100000, description="the first N scenarios of the setting (default all)")
+    max_steps: int | None = Field(None, ge=1, le=100000, description="episode time limit in steps (default the env's 280)")
+    image_size: int | None = Field(None, ge=16, le=640, description="render size (default the policy's), as the simulator allows")
     realtime: bool = Field(False, description="pace the loop at the control rate (default: as fast as it runs)")
 
     @field_validator("setting")
@@ -135,7 +137,7 @@ class RealRig(_Strict):
     sync: _SyncModel = Field(default_factory=_SyncModel)
     workspace: Workspace
     limits: Limits = Field(default_factory=Limits)
-    startup_timeout_s: float = Field(5.0, gt=0, description="streams must be live within this long")
+    startup_timeout_s: float = Field(5.0, gt=0, le=300, description="streams must be live within this long")
 
 
 class SimRig(_Strict):

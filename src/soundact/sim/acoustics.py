@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal as sps
 
+from .errors import SimError
+
 SPEED_OF_SOUND = 343.0
 # Brown & Duda (1998) head-shadow parameters
 ALPHA_MIN = 0.1
@@ -43,13 +45,13 @@ class Room:
     def __post_init__(self):
         size = tuple(float(v) for v in self.size)
         if len(size) != 3 or not all(math.isfinite(v) and 1.5 <= v <= 30.0 for v in size):
-            raise ValueError(f"room_size must be three lengths between 1.5 and 30 m (x, y, z), got {self.size!r}")
+            raise SimError(f"room_size must be three lengths between 1.5 and 30 m (x, y, z), got {self.size!r}")
         origin = tuple(float(v) for v in self.table_origin)
         if len(origin) != 3:
-            raise ValueError(f"room table_origin must be (x, y, z) in metres, got {self.table_origin!r}")
+            raise SimError(f"room table_origin must be (x, y, z) in metres, got {self.table_origin!r}")
         a = float(self.absorption)
         if not (0.01 <= a <= 1.0):
-            raise ValueError(f"room_absorption must be in [0.01, 1] (energy absorbed per reflection), got {self.absorption!r}")
+            raise SimError(f"room_absorption must be in [0.01, 1] (energy absorbed per reflection), got {self.absorption!r}")
         object.__setattr__(self, "size", size)
         object.__setattr__(self, "table_origin", origin)
         object.__setattr__(self, "absorption", a)
@@ -199,10 +201,10 @@ class StereoRenderer:
         self._bands, self._paths, self._refl, self._level = [], [], [], []
         for src in sources:
             if len(src.signal) < need:
-                raise ValueError(f"source {src.name!r}: signal has {len(src.signal)} samples, the renderer needs {need}")
+                raise SimError(f"source {src.name!r}: signal has {len(src.signal)} samples, the renderer needs {need}")
             pos = np.asarray(src.position, dtype=float)
             if not room.contains(pos[None])[0]:
-                raise ValueError(f"source {src.name!r} at {pos.tolist()} (world, m) is outside the room {room.size}")
+                raise SimError(f"source {src.name!r} at {pos.tolist()} (world, m) is outside the room {room.size}")
             x = np.asarray(src.signal[:need])
             # without shadowing the whole signal rides in the low band (gains are then equal for both bands)
             self._bands.append(_split_bands(x, fs, body_radius) if shadow else np.stack([x, np.zeros_like(x)]).astype(np.float32))

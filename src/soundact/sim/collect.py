@@ -18,9 +18,9 @@ from typing import cast
 
 import numpy as np
 
-from ..errors import SoundactError
 from . import scene
 from .env import ACTION_NAMES, BLOCK, CONTROL_RATE, STATE_NAMES, RingOffEnv
+from .errors import SimError
 from .expert import ScriptedExpert, run_episode
 from .scenarios import SETTINGS, SIDES, sample_scenario
 from .sounds import FS
@@ -30,7 +30,7 @@ MAX_ATTEMPTS = 3  # expert retries (new style, same scenario) before an episode 
 SIDE_MODES = ("alternate", "random")
 
 
-class CollectError(SoundactError, ValueError):
+class CollectError(SimError):
     """The output folder cannot be used for this collection; the message says why."""
 
 

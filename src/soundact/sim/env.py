@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from . import scene
 from .acoustics import SPEED_OF_SOUND, Room, Source, StereoRenderer
+from .errors import SimError
 from .scenarios import SETTINGS, Scenario, check_region, sample_scenario
 from .sounds import FS, ClockSound, WavLibrary, synthesise
 
@@ -60,20 +61,20 @@ class RingOffEnv(gym.Env):
         compute_audio: bool = True,
     ):
         if setting not in SETTINGS:
-            raise ValueError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+            raise SimError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
         if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 640:
-            raise ValueError(f"image_size must be an int in [16, 640] (pixels, square), got {image_size!r}")
+            raise SimError(f"image_size must be an int in [16, 640] (pixels, square), got {image_size!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise SimError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not (0.001 <= float(max_step) <= 0.05):
-            raise ValueError(f"max_step must be in [0.001, 0.05] m per step, got {max_step!r}")
+            raise SimError(f"max_step must be in [0.001, 0.05] m per step, got {max_step!r}")
         if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be a positive int, got {max_episode_steps!r}")
+            raise SimError(f"max_episode_steps must be a positive int, got {max_episode_steps!r}")
         if not (0.04 <= float(mic_spacing) <= 0.4):
-            raise ValueError(f"mic_spacing must be in [0.04, 0.4] m, got {mic_spacing!r}")
+            raise SimError(f"mic_spacing must be in [0.04, 0.4] m, got {mic_spacing!r}")
         for name, v in (("mic_noise", mic_noise), ("ambient_level", ambient_level)):
             if not (0.0 <= float(v) <= 0.1):
-                raise ValueError(f"{name} must be in [0, 0.1] (RMS, full scale = 1), got {v!r}")
+                raise SimError(f"{name} must be in [0, 0.1] (RMS, full scale = 1), got {v!r}")
         self.setting = setting
         self.image_size = int(image_size)
         self.render_mode = render_mode
@@ -82,7 +83,7 @@ class RingOffEnv(gym.Env):
         self.room = Room.around_table(room_size, room_absorption, scene.TABLE_HEIGHT)
         if not self.room.contains(np.array([[scene.TABLE_X[0], scene.TABLE_Y[0], -scene.TABLE_HEIGHT],
                                             [scene.TABLE_X[1], scene.TABLE_Y[1], 0.6]]), margin=0.0).all():
-            raise ValueError(
+            raise SimError(
                 f"room_size {self.room.size} is too small for the table (it stands 1 m from the back wall and needs "
                 f"about {scene.TABLE_X[1] + 1.0:.1f} x {scene.TABLE_Y[1] - scene.TABLE_Y[0]:.1f} x "
                 f"{scene.TABLE_HEIGHT + 0.6:.2f} m)"
@@ -153,17 +154,17 @@ class RingOffEnv(gym.Env):
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
-            raise ValueError(f"reset options {unknown} are not known; allowed: {', '.join(RESET_OPTIONS)}")
+            raise SimError(f"reset options {unknown} are not known; allowed: {', '.join(RESET_OPTIONS)}")
         scenario = options.get("scenario")
         if scenario is not None:
             if not isinstance(scenario, Scenario):
-                raise ValueError(f"reset option 'scenario' must be a soundact.sim.scenarios.Scenario, got {type(scenario).__name__}")
+                raise SimError(f"reset option 'scenario' must be a soundact.sim.scenarios.Scenario, got {type(scenario).__name__}")
             if "clock_side" in options:
-                raise ValueError("reset options 'scenario' and 'clock_side' exclude each other (the scenario fixes the side)")
+                raise SimError("reset options 'scenario' and 'clock_side' exclude each other (the scenario fixes the side)")
         else:
             side = options.get("clock_side")
             if side is not None and side not in ("left", "right"):
-                raise ValueError(f"reset option 'clock_side' must be 'left' or 'right', got {side!r}")
+                raise SimError(f"reset option 'clock_side' must be 'left' or 'right', got {side!r}")
             scenario_seed = int(self.np_random.integers(0, 2**31 - 1))
             scenario = sample_scenario(self.setting, scenario_seed, side=side, region=self.clock_region)
         scenario.validate()
@@ -176,9 +177,9 @@ class RingOffEnv(gym.Env):
             raise RuntimeError("RingOffEnv.step() called on an episode that has ended (terminated or truncated); call reset()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (3,):
-            raise ValueError(f"action must have 3 values (dx, dy, dz in metres), got shape {np.shape(action)}")
+            raise SimError(f"action must have 3 values (dx, dy, dz in metres), got shape {np.shape(action)}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
+            raise SimError(f"action must be finite, got {a.tolist()}")
         a = np.clip(a, -self.max_step, self.max_step)  # a real arm's velocity limit, not an error
         tip_before = self._tip
         self._tip, pushed = scene.move_tip(self._tip, a, self._obstacles)
@@ -237,7 +238,7 @@ class RingOffEnv(gym.Env):
             x = self.wav_library.clip(d.kind, need, drng) if self.wav_library is not None else synthesise(d.kind, need, FS, drng)
             pos = np.asarray(d.position, dtype=float)
             if not self.room.contains(pos[None], margin=0.05)[0]:
-                raise ValueError(
+                raise SimError(
                     f"scenario {s.name or s.seed!r}: distractors[{i}].position {pos.tolist()} is outside the room "
                     f"(room {self.room.size} m with the table origin at {self.room.table_origin})"
                 )

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..settings import SETTINGS
 from . import scene
+from .errors import SimError
 from .sounds import DISTRACTOR_KINDS
 
 SIDES = ("left", "right")
@@ -74,53 +75,53 @@ class Scenario:
         """Raise ValueError naming the field that is wrong; return self when all is well."""
         where = f"scenario {self.name or self.seed!r}"
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"{where}: seed must be a non-negative int, got {self.seed!r}")
+            raise SimError(f"{where}: seed must be a non-negative int, got {self.seed!r}")
         if self.setting not in SETTINGS:
-            raise ValueError(f"{where}: setting must be one of {', '.join(SETTINGS)}, got {self.setting!r}")
+            raise SimError(f"{where}: setting must be one of {', '.join(SETTINGS)}, got {self.setting!r}")
         _check_on_table(self.clock_xy, scene.CLOCK_HALF, f"{where}: clock_xy")
         if abs(self.clock_xy[1]) < 1e-6:
-            raise ValueError(f"{where}: clock_xy y must be left (> 0) or right (< 0) of the centre line, got 0")
+            raise SimError(f"{where}: clock_xy y must be left (> 0) or right (< 0) of the centre line, got 0")
         p = np.asarray(self.ee_start, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"{where}: ee_start must be (x, y, z) in metres, got {self.ee_start!r}")
+            raise SimError(f"{where}: ee_start must be (x, y, z) in metres, got {self.ee_start!r}")
         lo, hi = scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH
         if np.any(p < lo) or np.any(p > hi) or p[2] < scene.CLUTTER_MAX_HEIGHT + 0.05:
-            raise ValueError(
+            raise SimError(
                 f"{where}: ee_start {p.tolist()} is outside the start workspace x {lo[0]}..{hi[0]}, y {lo[1]}..{hi[1]}, "
                 f"z {scene.CLUTTER_MAX_HEIGHT + 0.05:.2f}..{hi[2]} m"
             )
         for i, d in enumerate(self.distractors):
             if d.kind not in DISTRACTOR_KINDS:
-                raise ValueError(
+                raise SimError(
                     f"{where}: distractors[{i}].kind must be one of {', '.join(DISTRACTOR_KINDS)}, got {d.kind!r}"
                 )
             pos = np.asarray(d.position, dtype=float)
             if pos.shape != (3,) or not np.all(np.isfinite(pos)):
-                raise ValueError(f"{where}: distractors[{i}].position must be (x, y, z) in metres, got {d.position!r}")
+                raise SimError(f"{where}: distractors[{i}].position must be (x, y, z) in metres, got {d.position!r}")
             if not (-40.0 <= d.level_db <= 20.0):
-                raise ValueError(f"{where}: distractors[{i}].level_db must be in [-40, 20] dB, got {d.level_db!r}")
+                raise SimError(f"{where}: distractors[{i}].level_db must be in [-40, 20] dB, got {d.level_db!r}")
         if self.decoy_xy is not None:
             _check_on_table(self.decoy_xy, scene.CLOCK_HALF, f"{where}: decoy_xy")
             if _overlap(self.decoy_xy, scene.CLOCK_HALF[:2], self.clock_xy, scene.CLOCK_HALF[:2]):
-                raise ValueError(f"{where}: decoy_xy {self.decoy_xy} overlaps the clock at {self.clock_xy}")
+                raise SimError(f"{where}: decoy_xy {self.decoy_xy} overlaps the clock at {self.clock_xy}")
         n_box = sum(o.shape == "box" for o in self.clutter)
         n_cyl = sum(o.shape == "cylinder" for o in self.clutter)
         if n_box > scene.N_CLUTTER_BOXES or n_cyl > scene.N_CLUTTER_CYLINDERS:
-            raise ValueError(
+            raise SimError(
                 f"{where}: clutter has {n_box} boxes and {n_cyl} cylinders; the scene has slots for "
                 f"{scene.N_CLUTTER_BOXES} and {scene.N_CLUTTER_CYLINDERS}"
             )
         for i, o in enumerate(self.clutter):
             if o.shape not in ("box", "cylinder"):
-                raise ValueError(f"{where}: clutter[{i}].shape must be 'box' or 'cylinder', got {o.shape!r}")
+                raise SimError(f"{where}: clutter[{i}].shape must be 'box' or 'cylinder', got {o.shape!r}")
             if len(o.size) != 3 or min(o.size) <= 0 or 2 * o.size[2] > scene.CLUTTER_MAX_HEIGHT:
-                raise ValueError(
+                raise SimError(
                     f"{where}: clutter[{i}].size must be three positive half sizes, at most "
                     f"{scene.CLUTTER_MAX_HEIGHT / 2} high, got {o.size!r}"
                 )
             _check_on_table(o.position, o.size[:2], f"{where}: clutter[{i}].position")
             if _overlap(o.position, _half_xy(o), self.clock_xy, scene.CLOCK_HALF[:2] + 0.02):
-                raise ValueError(f"{where}: clutter[{i}] at {o.position} overlaps the clock at {self.clock_xy}")
+                raise SimError(f"{where}: clutter[{i}] at {o.position} overlaps the clock at {self.clock_xy}")
         return self
 
 
@@ -135,13 +136,13 @@ def _overlap(a_xy, a_half, b_xy, b_half) -> bool:
 def _check_on_table(xy, half, what: str) -> None:
     xy = np.asarray(xy, dtype=float)
     if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-        raise ValueError(f"{what} must be (x, y) in metres, got {xy.tolist()!r}")
+        raise SimError(f"{what} must be (x, y) in metres, got {xy.tolist()!r}")
     (x0, x1), (y0, y1) = scene.TABLE_X, scene.TABLE_Y
     if xy[0] - half[0] < x0 or xy[0] + half[0] > x1 or xy[1] - half[1] < y0 or xy[1] + half[1] > y1:
-        raise ValueError(f"{what} {xy.tolist()} puts it (partly) off the table (x {x0}..{x1}, y {y0}..{y1} m)")
+        raise SimError(f"{what} {xy.tolist()} puts it (partly) off the table (x {x0}..{x1}, y {y0}..{y1} m)")
     lo, hi = scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH
     if not (lo[0] <= xy[0] <= hi[0] and lo[1] <= xy[1] <= hi[1]):
-        raise ValueError(f"{what} {xy.tolist()} is outside the arm's reach (x {lo[0]}..{hi[0]}, y {lo[1]}..{hi[1]} m)")
+        raise SimError(f"{what} {xy.tolist()} is outside the arm's reach (x {lo[0]}..{hi[0]}, y {lo[1]}..{hi[1]} m)")
 
 
 def check_region(region) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -150,9 +151,9 @@ def check_region(region) -> tuple[tuple[float, float], tuple[float, float]]:
         (x0, x1), (y0, y1) = region
         x0, x1, y0, y1 = (float(v) for v in (x0, x1, y0, y1))
     except (TypeError, ValueError):
-        raise ValueError(f"clock_region must be ((x_min, x_max), (abs_y_min, abs_y_max)) in metres, got {region!r}") from None
+        raise SimError(f"clock_region must be ((x_min, x_max), (abs_y_min, abs_y_max)) in metres, got {region!r}") from None
     if not (x0 < x1 and 0 < y0 < y1) or not all(math.isfinite(v) for v in (x0, x1, y0, y1)):
-        raise ValueError(f"clock_region needs x_min < x_max and 0 < abs_y_min < abs_y_max, got {region!r}")
+        raise SimError(f"clock_region needs x_min < x_max and 0 < abs_y_min < abs_y_max, got {region!r}")
     for x in (x0, x1):
         for y in (y0, y1, -y0, -y1):
             _check_on_table((x, y), scene.CLOCK_HALF, f"clock_region {region!r}: its corner")
@@ -220,7 +221,7 @@ def sample_scenario(setting: str, seed: int, side: str | None = None, region=Non
                     distractor_side: str | None = None, start: str | None = None) -> Scenario:
     """One episode of ``setting``'s distribution, determined by ``seed`` (and the optional choices)."""
     if setting not in SETTINGS:
-        raise ValueError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+        raise SimError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
     base = sample_training_scenario(seed, side=side, region=region)
     rng = _rng(seed + 7_777_777)
     if setting == "in_distribution":
@@ -228,10 +229,10 @@ def sample_scenario(setting: str, seed: int, side: str | None = None, region=Non
     if setting == "unseen_distractors":
         kind = distractor or DISTRACTOR_KINDS[int(rng.integers(0, len(DISTRACTOR_KINDS)))]
         if kind not in DISTRACTOR_KINDS:
-            raise ValueError(f"distractor must be one of {', '.join(DISTRACTOR_KINDS)}, got {kind!r}")
+            raise SimError(f"distractor must be one of {', '.join(DISTRACTOR_KINDS)}, got {kind!r}")
         dside = distractor_side or SIDES[int(rng.integers(0, 2))]
         if dside not in SIDES:
-            raise ValueError(f"distractor_side must be 'left' or 'right', got {dside!r}")
+            raise SimError(f"distractor_side must be 'left' or 'right', got {dside!r}")
         d = Distractor(kind, _distractor_position(rng, dside), float(rng.uniform(-3.0, 3.0)))
         return replace(base, setting=setting, distractors=(d,), notes=(f"{kind} from the {dside}",))
     if setting == "clutter_decoy":
@@ -264,14 +265,14 @@ def sample_scenario(setting: str, seed: int, side: str | None = None, region=Non
         p = (RANDOM_INIT_X[0], float(np.clip(cy + rng.uniform(-0.02, 0.02), *RANDOM_INIT_Y)), z)
         base = replace(base, clock_xy=(cx, cy))
     else:
-        raise ValueError(f"start must be 'random', 'in_sight' or 'straight_ahead', got {kind!r}")
+        raise SimError(f"start must be 'random', 'in_sight' or 'straight_ahead', got {kind!r}")
     return replace(base, setting=setting, ee_start=p, notes=(f"{kind} start",))
 
 
 def scenario_set(name: str) -> list[Scenario]:
     """The ten fixed evaluation episodes of a setting (seeds disjoint from any training seed below 1 000 000)."""
     if name not in SETTINGS:
-        raise ValueError(f"scenario set must be one of {', '.join(SETTINGS)}, got {name!r}")
+        raise SimError(f"scenario set must be one of {', '.join(SETTINGS)}, got {name!r}")
     base = _SET_BASE_SEEDS[name]
     out: list[Scenario] = []
     if name == "unseen_distractors":

@@ -21,6 +21,7 @@ from ..audio import library
 from ..audio.io import AudioFileError, read_audio
 from ..audio.sim_synths import GENERATORS, REFERENCE_RMS, _normalise, alarm, beep, conversation, keyboard, music
 from ..audio.sim_synths import KINDS as DISTRACTOR_KINDS
+from .errors import SimError
 
 # the generators lived here before the sound library; they stay importable from here
 __all__ = [
@@ -107,14 +108,14 @@ class WavLibrary:
         root = audio if audio.is_dir() else self.folder
         self.files = sorted(p for p in root.rglob("*") if p.suffix.lower() == ".wav" and p.is_file())
         if not self.files:
-            raise ValueError(f"distractor_dir {str(self.folder)!r} holds no .wav files (looked in {str(root)!r} and below)")
+            raise SimError(f"distractor_dir {str(self.folder)!r} holds no .wav files (looked in {str(root)!r} and below)")
         self.categories: dict[str, str] = {}
         csv_path = self.folder / "meta" / "esc50.csv"
         if csv_path.is_file():
             with open(csv_path, newline="") as fh:
                 for row in csv.DictReader(fh):
                     if "filename" not in row or "category" not in row:
-                        raise ValueError(f"{csv_path}: expected ESC-50 columns 'filename' and 'category', got {list(row)}")
+                        raise SimError(f"{csv_path}: expected ESC-50 columns 'filename' and 'category', got {list(row)}")
                     self.categories[row["filename"]] = row["category"]
 
     def candidates(self, kind: str) -> list[Path]:
