@@ -8,9 +8,9 @@ import torch
 def all_finite(t: torch.Tensor) -> bool:
     """True when every element of ``t`` is finite. A NaN or an infinity makes the float64 sum non-finite
     (inf - inf is NaN), and float32 or bf16 values cannot overflow a float64 sum, so this is exactly
-    ``torch.isfinite(t).all()`` in one pass instead of three: 1.1 against 3.4-3.9 ms for a training batch of audio
-    (32 x 2 x 32000) on a 2-core Xeon with AMX, and the policy and the noise augmentations check it every step.
-    Non-float tensors are finite by definition; float64 ones take the elementwise check (their sum could
+    ``torch.isfinite(t).all()`` in one pass instead of three, which matters because the policy and the noise
+    augmentations check every training batch (measurements: docs/performance.md, "Where the CPU defaults come
+    from"). Non-float tensors are finite by definition; float64 ones take the elementwise check (their sum could
     overflow)."""
     if not t.is_floating_point():
         return True

@@ -193,12 +193,11 @@ class SoundActPolicy(nn.Module):
     def channels_last_encoders(self) -> int:
         """Lay the 2-D convolution weights of the encoders that ask for it (``channels_last_on_cpu``: the ResNet
         ones) out channels-last; returns how many layers changed. For CPU inference: oneDNN then runs each
-        convolution on NHWC activations instead of reordering at every layer. Measured at batch 1 on a 2-core Xeon
-        with AMX: the LeRobot-equivalent ResNet-18 (212 px, 2 frames) 1.37x faster in bf16 and 1.22x in fp32, the
-        paper-size audio encoder 1.34x and 1.14x; the CPU profile's small encoders 1.0-1.1x; a ViT gains nothing,
-        so it does not ask. Training uses it in fp32 only (:func:`prepare_for_cpu_training`). Values are
-        unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors. ``load_policy`` calls it
-        only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
+        convolution on NHWC activations instead of reordering at every layer. The large ResNet encoders gain the
+        most, small ones little; a ViT gains nothing, so it does not ask (measurements: docs/performance.md,
+        "Where the CPU defaults come from"). Training uses it in fp32 only (:func:`prepare_for_cpu_training`).
+        Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors. ``load_policy``
+        calls it only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
         changed = 0
         for encoder in (self.vision, self.audio):
             if encoder is None or not getattr(encoder, "channels_last_on_cpu", False):
@@ -230,11 +229,10 @@ class SoundActPolicy(nn.Module):
 
 
 def prepare_for_cpu_inference(policy: SoundActPolicy) -> None:
-    """What ``load_policy`` does to a policy that will run on this CPU: channels-last ResNet encoders on x86 CPUs,
-    where oneDNN's NHWC convolutions were measured no slower and mostly faster: a 2-core Xeon with AMX 1.1-1.4x on
-    those encoders; the same Xeon held to AVX2 (docs/performance-lerobot.md) 1.15x on the CPU profile's encoders,
-    1.0x on the LeRobot-equivalent and paper-size ones. Other CPUs (e.g. ARM) keep the default layout, not measured
-    there; call ``policy.channels_last_encoders()`` to try it."""
+    """What ``load_policy`` does to a policy that will run on this CPU: channels-last ResNet encoders on x86 CPUs
+    (AVX2 or AVX512 dispatch), where oneDNN's NHWC convolutions were measured no slower and mostly faster
+    (measurements: docs/performance.md, "Where the CPU defaults come from"). Other CPUs (e.g. ARM) keep the
+    default layout, not measured there; call ``policy.channels_last_encoders()`` to try it."""
     if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
         policy.channels_last_encoders()
 
@@ -248,9 +246,9 @@ def prepare_for_inference(policy: SoundActPolicy, device: str | torch.device) ->
 
 def prepare_for_cpu_training(policy: SoundActPolicy, bf16: bool) -> bool:
     """What the trainer does to a policy that trains on this CPU: channels-last ResNet encoders in fp32 on x86
-    CPUs, where they trained faster (the CPU profile 1.0x on a 2-core Xeon with AMX and 1.10x on that Xeon held to
-    AVX2; the LeRobot-equivalent spec 1.14x and 1.15x), but not under bf16 autocast, where oneDNN's bf16 NHWC
-    convolutions trained slower on that Xeon (0.78-0.91x). Returns whether any layer changed."""
+    CPUs, where they trained no slower and mostly faster, but not under bf16 autocast, where oneDNN's bf16 NHWC
+    convolutions trained slower (measurements: docs/performance.md, "Where the CPU defaults come from"). Returns
+    whether any layer changed."""
     if bf16 or torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"):
         return False
     return policy.channels_last_encoders() > 0

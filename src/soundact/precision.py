@@ -1,11 +1,11 @@
 """Which floating-point precision a device should run: ``precision: auto`` and its reasons.
 
 bf16 autocast is a large win only where the hardware has bf16 arithmetic: CUDA devices that report bf16 support,
-and CPUs with AMX or AVX512-BF16 (oneDNN then runs bf16 GEMMs natively; an AMX Xeon does ~5x its fp32 rate). On
-any other CPU (AVX2-only x86, most ARM) torch emulates bf16 through fp32 conversions and the same training step is
-~10x *slower* than in fp32. So ``auto`` picks bf16 where it is native and fp32 elsewhere, an explicit ``bf16`` on an
-emulating CPU is honoured but warned about once, and every choice comes with a one-line reason that is printed and
-recorded with the run.
+and CPUs with AMX or AVX512-BF16 (oneDNN then runs bf16 GEMMs natively, several times faster than fp32;
+measurements: docs/performance.md, "Where the CPU defaults come from"). On any other CPU (AVX2-only x86, most ARM)
+torch emulates bf16 through fp32 conversions and the same training step is ~10x *slower* than in fp32. So ``auto``
+picks bf16 where it is native and fp32 elsewhere, an explicit ``bf16`` on an emulating CPU is honoured but warned
+about once, and every choice comes with a one-line reason that is printed and recorded with the run.
 
 The CPU's flags are not the whole story: ``ONEDNN_MAX_CPU_ISA`` can cap what oneDNN runs below what the CPU has
 (and is how this project measures an AVX2-only CPU on an AMX one: docs/performance-lerobot.md), and a kernel or hypervisor

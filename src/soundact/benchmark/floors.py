@@ -185,7 +185,7 @@ def _device_floors(device: torch.device) -> MachineFloors:
 
 def cpu_label() -> str:
     """The CPU model, its dispatch level and whether bf16 is native (AMX / AVX512-BF16) or emulated, for every
-    figure a benchmark writes (figures from an AMX Xeon and an AVX2 EPYC must never be confused)."""
+    figure a benchmark writes (figures from a CPU with native bf16 and one without must never be confused)."""
     from ..precision import native_bf16
 
     native, reason = native_bf16("cpu")
@@ -198,8 +198,9 @@ ISA_CAP_VARIABLES = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_IN
 
 
 def isa_caps() -> str:
-    """The environment variables that keep torch, oneDNN or MKL below the CPU's instruction sets (how an AMX Xeon
-    stands in for an AVX2-only CPU: docs/performance-lerobot.md), as ``NAME=value`` pairs; empty if none is set."""
+    """The environment variables that keep torch, oneDNN or MKL below the CPU's instruction sets (how a CPU with
+    AVX-512 stands in for an AVX2-only one: docs/performance-lerobot.md), as ``NAME=value`` pairs; empty if none is
+    set."""
     return " ".join(f"{k}={os.environ[k]}" for k in ISA_CAP_VARIABLES if os.environ.get(k))
 
 

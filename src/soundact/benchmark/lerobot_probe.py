@@ -5,7 +5,7 @@ Runs inside LeRobot's own environment (it pins its own torch), so it must not im
 
     PYTHON lerobot_probe.py --config '{"image_size": 212, "train_batch": 64, "repeats": 3}'
 
-Every config key has the default of the issue's side-by-side measurement (ResNet-18 GroupNorm at 212 px, 2
+Every config key has the default of the side-by-side configuration (ResNet-18 GroupNorm at 212 px, 2
 observation steps, UNet 256/512/1024 k5 g8, DDIM 16 of 100, 7-d state and action, batch 64), so ``--config '{}'``
 is the full run. The policy is built at random init (no hub, no pretrained backbone) and measured on ``device``
 (``cpu``, the default, ``cuda`` or ``cuda:N``) in fp32 under ``torch.set_num_threads(threads)``:
@@ -35,7 +35,7 @@ import time
 
 EXPECTED_LEROBOT = "0.4.4"
 
-# key -> (default, kind); the defaults are the side-by-side configuration
+# key -> (default, kind); the defaults are the side-by-side configuration (docs/performance-lerobot.md)
 FIELDS: dict[str, tuple[object, str]] = {
     "image_size": (212, "int"),
     "n_obs_steps": (2, "int"),

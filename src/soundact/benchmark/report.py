@@ -21,7 +21,7 @@ from ..specs import PolicySpec, load_spec, resolve_spec
 from .floors import MachineFloors, measure_floors, median
 from .policy_bench import SpecTiming, bench_spec, precisions_to_run
 
-# LeRobot 0.4.4's DiffusionPolicy as the issue measured it: ResNet-18 (GroupNorm) at 212 px, 2 observation steps,
+# LeRobot 0.4.4's DiffusionPolicy as the side by side runs it: ResNet-18 (GroupNorm) at 212 px, 2 observation steps,
 # UNet 256/512/1024 kernel 5 groups 8, DDIM with 16 inference steps, 7-d state and action, no audio.
 LEROBOT_EQUIVALENT = {
     "name": "lerobot_dp_equivalent",

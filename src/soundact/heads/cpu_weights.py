@@ -1,11 +1,10 @@
 """Convolutions that run batch-1 CPU inference on a packed bf16 or int8 copy of their weights.
 
 Why: at batch 1 the UNet's convolutions see 4 to 16 time steps, so each is a matrix-vector-like product bound by
-reading its weights. oneDNN's bf16 convolution is *slower* than its fp32 one at these lengths (measured on a
-2-core AMX Xeon: a 1024-channel kernel-5 conv over 4 steps, 0.90 ms in fp32 against 1.22 ms in bf16), but the
-same product written as im2col plus one bf16 GEMM reads half the bytes and takes 0.3 to 0.4 ms. int8 weights
-(symmetric, one scale per output channel; activations quantised per call by fbgemm's dynamic linear) read a
-quarter.
+reading its weights. oneDNN's bf16 convolution can be *slower* than its fp32 one at these lengths, but the same
+product written as im2col plus one bf16 GEMM reads half the bytes and is faster than both (measurements:
+docs/performance.md, "Where the CPU defaults come from"). int8 weights (symmetric, one scale per output channel;
+activations quantised per call by fbgemm's dynamic linear) read a quarter.
 
 A layer keeps such a copy, laid out as the GEMM wants it, and uses it where the caller turns it on with
 :func:`packed_weights`; everywhere else (training, fp32 inference, autograd) it is a plain ``nn.Conv1d`` or
@@ -44,14 +43,13 @@ from torch import nn
 
 PackedKind = Literal["bf16", "int8"]
 
-# measured on a 2-core AMX Xeon, one layer at batch 1: a 512->256 kernel-5 conv (655 k weights) runs 1.9x faster
-# in bf16, a 256-channel one (328 k) only 1.1x, a 128-channel one (82 k) 2x slower. The line sits above the
-# 256-channel layers, so the CPU profile's head (at most 328 k per layer; no faster either way) keeps its exact
-# fp32 numbers.
+# eagerly, a packed copy pays only for large layers: the casts and the im2col cost more than the bytes saved on
+# small ones, and the gain grows with the layer. The line sits above the 256-channel kernel-5 layers (328 k
+# weights), so the CPU profile's head (at most 328 k per layer) keeps its exact fp32 numbers
+# (measurements: docs/performance.md, "Where the CPU defaults come from")
 MIN_PACKED_NUMEL = 1 << 19
 # inside a compiled graph the casts and the im2col are fused with their neighbours, so the small layers gain too
-# (measured on that Xeon, a whole compiled step on bf16 copies: the CPU profile's head 4.39 -> 3.79 ms, the
-# paper-size one 11.1 -> 10.5 ms, against packing only the layers above MIN_PACKED_NUMEL)
+# and every layer takes its copy (measurements: docs/performance.md, "Where the CPU defaults come from")
 MIN_GRAPH_PACKED_NUMEL = 0
 
 log = logging.getLogger(__name__)

@@ -122,11 +122,11 @@ class DiffusionUnetHead(ActionHead):
         """Whether the denoising loop leaves a caller's CPU autocast for fp32.
 
         At batch 1 the loop is ~50 small convolutions over 16-step sequences per denoising step: bound by reading
-        weights and by per-call overhead, not by arithmetic. On a CPU, autocast loses there even with AMX (measured on
-        a 2-core Xeon: the paper-size head 420 ms in fp32 against 610 ms under plain autocast, whose oneDNN bf16
-        convolutions are slow at these lengths), while the encoders, which are compute bound, gain from bf16. So on
-        a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the large
-        convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`packed_kind`).
+        weights and by per-call overhead, not by arithmetic. On a CPU, autocast loses there even with AMX: every step
+        re-casts the fp32 weights, and oneDNN's bf16 convolutions are slow at these lengths, while the encoders,
+        which are compute bound, gain from bf16 (measurements: docs/performance.md, "Where the CPU defaults come
+        from"). So on a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the
+        large convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`packed_kind`).
         """
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
 

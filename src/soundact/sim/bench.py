@@ -1,7 +1,7 @@
 """``soundact sim bench``: environment steps per second, by component, against real time (20 steps/s).
 
 Every configuration runs the same scripted sweep in one process, one after the other, so the numbers are ratios
-measured side by side on one machine (BRIEF.md section 6), not absolute claims.
+measured side by side on one machine, not absolute claims.
 """
 
 from __future__ import annotations

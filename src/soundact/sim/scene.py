@@ -242,7 +242,7 @@ def build_xml() -> str:
             f'<body name="clutter_cyl{i}" pos="0 0 -5"><geom name="clutter_cyl{i}" type="cylinder" size="0.02 0.02"/></body>'
         )
     clutter_xml = "\n    ".join(clutter)
-    # shadows and multisampling off: the offscreen renderer is ~30x faster on a CPU without them (BRIEF.md s.5)
+    # shadows and multisampling off: on a CPU the offscreen renderer is far faster without them (docs/simulator.md)
     return f"""<mujoco model="ringoff">
   <compiler angle="degree"/>
   <option timestep="0.05" gravity="0 0 0"/>

@@ -29,8 +29,8 @@ class ComplexStft(nn.Module):
 
 def magnitude(z: torch.Tensor) -> torch.Tensor:
     """``|z|`` of a complex spectrogram, as ``hypot`` of its real and imaginary parts: the same values (to float
-    rounding) as ``z.abs()``, whose complex kernel was 2.3x slower on a 2-core Xeon (15.8 against 6.8 ms for a
-    batch of 32 two-channel 2 s windows; a few per cent of the CPU profile's training step)."""
+    rounding) as ``z.abs()``, whose complex kernel is slower (measurements: docs/performance.md, "Where the CPU
+    defaults come from")."""
     return torch.hypot(z.real, z.imag)
 
 
