@@ -59,3 +59,19 @@ def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, a
             info={"side": "left" if side < 0 else "right"},
         )
     return store
+
+
+def train_until(spec, data, run_dir, *, max_steps: int, stop_after: int, **kwargs):
+    """A ``max_steps`` run stopped after ``stop_after`` steps with a checkpoint there, as an interrupted run leaves
+    it: what a resume with the same budget continues (a resume with another budget is refused)."""
+    from soundact.train.trainer import Trainer
+
+    class _Stops(Trainer):
+        def batches(self):
+            for item in super().batches():
+                if self.steps_done >= stop_after:
+                    self.checkpoint()
+                    return
+                yield item
+
+    return _Stops(spec, data, run_dir, max_steps=max_steps, **kwargs).run()

@@ -90,7 +90,7 @@ def test_the_matrix_writes_its_table_and_skips_finished_work(sim_data, tmp_path)
     assert "| (a) 2 |" in paths["verdicts_md"].read_text()
     # a second run trains and evaluates nothing: everything is on disk
     done = {p: p.stat().st_mtime_ns for p in tmp_path.glob("runs/*/*.json")}
-    assert len(done) == 12  # 2 specs x 2 seeds x (done, fixed, fresh)
+    assert len(done) == 16  # 2 specs x 2 seeds x (run record, done, fixed, fresh)
     assert run_matrix(sim_data, tmp_path, **kwargs) == table
     assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("runs/*/*.json")} == done
     # without fresh episodes the fixed ones alone make the cell; the fresh files stay as they were

@@ -247,7 +247,9 @@ def test_resume_accepts_the_same_spec_composed_another_way(tmp_path):
 
     data, run = tmp_path / "episodes.zarr", tmp_path / "run"
     synthetic_store(data)
-    train(tiny_spec("audio_only"), data, run, max_steps=1, progress=False)
+    from helpers import train_until
+
+    train_until(tiny_spec("audio_only"), data, run, max_steps=2, stop_after=1, progress=False)
     same = load_spec("audio_only", "cpu", "tiny", "training.epochs=1", "training.warmup_steps=2")
     assert same.composed_from != tiny_spec("audio_only").composed_from
     assert train(same, data, run, max_steps=2, progress=False).steps == 2

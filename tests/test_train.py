@@ -12,7 +12,7 @@ import time
 import pytest
 import torch
 
-from helpers import ROOT, synthetic_store, tiny_spec
+from helpers import ROOT, synthetic_store, tiny_spec, train_until
 from soundact.checkpoint import CheckpointError, load_policy, load_train_state, read_policy_file, save_policy
 from soundact.specs import dump_spec
 from soundact.train.trainer import train
@@ -50,7 +50,7 @@ def test_training_writes_a_self_contained_checkpoint(dataset, tmp_path):
 def test_resuming_continues_from_the_last_checkpoint(dataset, tmp_path):
     spec = tiny_spec("audio_only")
     run = tmp_path / "run"
-    train(spec, dataset, run, max_steps=2, progress=False, log_every=1)
+    train_until(spec, dataset, run, max_steps=4, stop_after=2, progress=False, log_every=1)
     first = read_policy_file(run)[2]["step"]
     result = train(spec, dataset, run, max_steps=4, progress=False, log_every=1)
     assert (first, result.steps) == (2, 4)
@@ -123,8 +123,8 @@ def test_killing_training_loses_only_the_steps_since_the_last_checkpoint(dataset
     step = read_policy_file(run)[2]["step"]
     assert step >= seen[-1] - 1
     assert load_train_state(run / "train_state.pt")["step"] >= step
-    result = train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=step + 2, progress=False)
-    assert result.steps == step + 2
+    result = train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=50, progress=False)
+    assert result.steps == 50
 
 
 def test_two_process_ddp_training_on_cpu_with_gloo(dataset, tmp_path):

@@ -7,9 +7,9 @@ import pytest
 import torch
 from torch import nn
 
-from helpers import synthetic_store, tiny_spec
+from helpers import synthetic_store, tiny_spec, train_until
 from soundact import precision
-from soundact.train.trainer import Trainer, match_state_layouts, train
+from soundact.train.trainer import Trainer, match_state_layouts
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def test_a_state_saved_channels_last_resumes_contiguous_with_matching_layouts(da
     spec = tiny_spec("ours", precision="fp32")
     run = tmp_path / "run"
     _capability(monkeypatch, "AVX2")
-    train(spec, dataset, run, max_steps=2, progress=False)
+    train_until(spec, dataset, run, max_steps=3, stop_after=2, progress=False)
     _capability(monkeypatch, "DEFAULT")
     trainer = Trainer(spec, dataset, run, max_steps=3, progress=False)
     trainer.setup()  # resumes

@@ -214,7 +214,7 @@ def test_validation_loss_on_held_out_episodes_is_logged_and_plotted(tmp_path):
     # the same validation loss for the same weights: a fixed generator, and training's generators untouched
     from soundact.train.trainer import Trainer
 
-    t = Trainer(spec, data, run, progress=False, tensorboard=False)
+    t = Trainer(spec, data, run, max_steps=5, progress=False, tensorboard=False)
     t.setup()
     # the held-out episode is not trained on: 3 episodes of 8 windows
     assert t.val_episodes == [2] and sorted(set(t.dataset.episodes)) == [0, 1, 3] and len(t.dataset) == 24
@@ -264,6 +264,7 @@ def test_a_run_from_before_validation_and_full_random_states_resumes(dataset, tm
     state.update(spec=old_spec, rng={"torch": state["rng"]["torch"]})
     del state["val_episodes"]
     torch.save(state, run / "train_state.pt")
+    (run / "run.json").unlink()  # nor had its run folder a run record
     result = train(tiny_spec("audio_only"), dataset, run, max_steps=4, progress=False, tensorboard=False)
     assert result.steps == 4 and load_train_state(run / "train_state.pt")["val_episodes"] == []
     with pytest.raises(ValueError, match="different spec"):  # a real difference is still refused

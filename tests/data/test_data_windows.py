@@ -16,18 +16,21 @@ from soundact.data.windows import ObservationWindows, WindowResampler
 from soundact.specs import ActionSpec, ObservationSpec
 
 LENGTHS = (30, 45)  # steps per episode
+# the ramp's samples are i * RAMP: a power of two keeps every value exact, and the samples stay at a float audio
+# scale (a store's audio peaks at most 100 times full scale, or verify() refuses it)
+RAMP = 2.0**-16
 
 
 def build(path, rate=16000, spb=800, c=2, hw=(16, 16), lengths=LENGTHS, signal="ramp"):
     """Episode e, step t: frame pixels = 10 e + t, state = [e, t, 2t, 3t], action = [t, 10 t, 100 e];
-    audio sample i of an episode = i (ramp, channel 1 negated) or a slow sine; audio_index[t] = (t + 1) spb."""
+    audio sample i of an episode = i * RAMP (ramp, channel 1 negated) or a slow sine; audio_index[t] = (t + 1) spb."""
     store = EpisodeStore.create(path, {"control_rate": 20.0, "audio_rate": rate})
     for e, T in enumerate(lengths):
         t = np.arange(T)
         image = np.broadcast_to((10 * e + t).astype(np.uint8)[:, None, None, None], (T, *hw, 3)).copy()
         n = T * spb
         if signal == "ramp":
-            x = np.arange(n, dtype=np.float32) + 1000 * e
+            x = ((np.arange(n) + 1000 * e) * RAMP).astype(np.float32)
             audio = np.stack([x, -x] + [x * 0 + k for k in range(2, c)])[:c]
         else:
             tt = np.arange(n) / rate
@@ -91,12 +94,12 @@ def test_audio_window_is_the_exact_slice_with_zero_padding_at_the_start(store16)
         a = ds[t]["audio"]
         pad = max(S - e_idx, 0)
         assert torch.equal(a[:, :pad], torch.zeros(2, pad))  # zeros exactly before the episode's first sample
-        ramp = torch.arange(max(e_idx - S, 0), e_idx, dtype=torch.float32)
+        ramp = torch.arange(max(e_idx - S, 0), e_idx, dtype=torch.float32) * RAMP
         assert torch.equal(a[0, pad:], ramp) and torch.equal(a[1, pad:], -ramp)
     # the second episode's window never reaches into the first's audio
     a = ds[30]["audio"]
     assert torch.equal(a[:, : S - 800], torch.zeros(2, S - 800))
-    assert torch.equal(a[0, S - 800 :], 1000 + torch.arange(800, dtype=torch.float32))
+    assert torch.equal(a[0, S - 800 :], (1000 + torch.arange(800, dtype=torch.float32)) * RAMP)
 
 
 def test_action_trajectory_and_padding(store16):
@@ -119,7 +122,7 @@ def test_fewer_channels_and_state_dims_take_the_first(tmp_path):
     ds = ObservationWindows(store, *spec(audio_channels=1, state_dim=2))
     item = ds[12]
     assert item["audio"].shape == (1, 8000) and item["state"].shape == (2, 2)
-    assert torch.equal(item["audio"][0, -3:], torch.tensor([10397.0, 10398.0, 10399.0]))
+    assert torch.equal(item["audio"][0, -3:], torch.tensor([10397.0, 10398.0, 10399.0]) * RAMP)
     assert torch.equal(item["state"][1], torch.tensor([0.0, 12.0]))
     assert ds.lowdim_arrays()["state"].shape == (75, 2)
 

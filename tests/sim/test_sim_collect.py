@@ -100,10 +100,16 @@ def test_a_store_written_before_the_sides_option_resumes_as_random(tmp_path):
 def test_cli_collect_and_its_errors(tmp_path, capsys):
     assert main(["sim", "collect", "--out", str(tmp_path / "c"), "--episodes", "1", "--image-size", str(SIZE), "--no-progress"]) == 0
     assert "1 episodes" in capsys.readouterr().out
-    assert main(["sim", "collect", "--out", str(tmp_path / "d"), "--episodes", "1", "--image-size", "4", "--no-progress"]) == 2
-    assert "image_size must be an int in [16, 640]" in capsys.readouterr().err
+    for flag, value, range_ in (("--image-size", "4", "[16, 640]"), ("--episodes", "0", ">= 1")):
+        with pytest.raises(SystemExit) as info:  # argparse: the flag's range, before anything runs
+            main(["sim", "collect", "--out", str(tmp_path / "d"), "--episodes", "1", flag, value, "--no-progress"])
+        assert info.value.code == 2 and f"argument {flag}: expected an integer {range_}" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()  # nothing written for a run that could not start
-    assert main(["sim", "collect", "--out", str(tmp_path / "e"), "--episodes", "0", "--no-progress"]) == 2
-    assert "episodes must be a positive int" in capsys.readouterr().err
+    from soundact.sim.collect import collect
+    from soundact.sim.errors import SimError
+
+    with pytest.raises(SimError, match="image_size must be an int in \\[16, 640\\]"):  # the API checks it too
+        collect(tmp_path / "d", 1, image_size=4, progress=False)
+    assert not (tmp_path / "d").exists()
     assert main(["sim", "collect", "--out", str(tmp_path / "c"), "--episodes", "2", "--seed", "3", "--image-size", str(SIZE), "--no-progress"]) == 2
     assert "resume with the same options" in capsys.readouterr().err
