@@ -10,14 +10,15 @@ from .flags import COUNT, IMAGE_SIZE
 
 def run(args) -> int:
     from ..checkpoint import CheckpointError, load_policy
-    from ..experiments.evaluate import SETTINGS, evaluate, write_report
+    from ..experiments.evaluate import evaluate, write_report
+    from ..settings import MEMORY_SETTINGS, SETTINGS
 
     try:
         policy = load_policy(args.checkpoint, device=args.device)
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
     apply_inference_flags(policy, args)
-    settings = list(SETTINGS) if args.setting == "all" else [args.setting]
+    settings = {"all": list(SETTINGS), "memory": list(MEMORY_SETTINGS)}.get(args.setting, [args.setting])
     for setting in settings:
         report = evaluate(policy, setting, image_size=args.image_size, n_action_steps=args.n_action_steps,
                           max_episodes=args.episodes, video=args.video if setting == settings[0] else None,
@@ -30,11 +31,13 @@ def run(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from ..settings import SETTINGS
+    from ..settings import ALL_SETTINGS
 
     p = sub.add_parser("eval", help="evaluate a checkpoint on the simulator's settings (SR and PSR)")
     p.add_argument("checkpoint", help="model.safetensors, or the run folder holding it")
-    p.add_argument("--setting", default="in_distribution", choices=[*SETTINGS, "all"])
+    p.add_argument("--setting", default="in_distribution", choices=[*ALL_SETTINGS, "all", "memory"],
+                   help="one setting; all: the paper's four; memory: the five where the sound stops before the clock "
+                        "can be seen (docs/simulator.md)")
     p.add_argument("--episodes", type=COUNT, help="only the first N scenarios of the setting")
     p.add_argument("--n-action-steps", type=COUNT, help="steps executed per predicted chunk (default: the spec's)")
     p.add_argument("--image-size", type=IMAGE_SIZE, help="render size (default: the policy's image size)")

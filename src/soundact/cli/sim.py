@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import CliError
-from .flags import COUNT, IMAGE_SIZE, SEED
+from .flags import COUNT, IMAGE_SIZE, SEED, float_in
 
 
 def _collect(args) -> int:
@@ -16,7 +16,7 @@ def _collect(args) -> int:
         env_kwargs["distractor_dir"] = args.distractor_dir
     store = collect(  # its errors (SimError, DatasetError) are SoundactErrors: one line from main()
         args.out, args.episodes, image_size=args.image_size, seed=args.seed, setting=args.setting,
-        env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides,
+        env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides, memory_mix=args.memory_mix,
     )
     failed = sum(not store.episode_info(i).get("success", True) for i in range(store.num_episodes))
     print(f"{store.path}: {store.num_episodes} episodes, {store.num_steps} steps" + (f", {failed} failed" if failed else ""))
@@ -67,6 +67,9 @@ def add_parser(sub) -> None:
     c.add_argument("--sides", choices=["alternate", "random"], default="alternate",
                    help="where the clock is: alternate (left, right, left, ...: balanced demonstrations; default) "
                         "or random (each seed draws its side, as datasets written before this option did)")
+    c.add_argument("--memory-mix", type=float_in(0, 1), default=0.0, metavar="SHARE",
+                   help="share of episodes drawn from the memory settings (the clock stops, the arm is held until "
+                        "it has been silent 2.5 s); default 0: the paper's data")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 

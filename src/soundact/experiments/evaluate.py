@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from ..precision import inference_precision
 from ..runtime.runner import PolicyRunner
-from ..settings import SETTINGS  # noqa: F401  (re-exported: callers import it from here)
+from ..settings import ALL_SETTINGS, SETTINGS  # noqa: F401  (SETTINGS re-exported: callers import it from here)
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,12 @@ class EpisodeOutcome:
     presses: list[str] = field(default_factory=list)
     tip_to_clock_m: float | None = None
     tip_to_decoy_m: float | None = None
+    # the memory settings' timeline, in control steps (None where it does not apply): the arm's release, the last
+    # step with the clock's direct sound, the first step with the clock in the camera's view; the silence the
+    # policy had to bridge is first_in_view_step - sound_end_step
+    hold_steps: int = 0
+    sound_end_step: int | None = None
+    first_in_view_step: int | None = None
 
 
 @dataclass
@@ -229,8 +235,8 @@ def evaluate(
     from ..sim.scenarios import scenario_set
     from ..sim.sounds import FS as SIM_AUDIO_RATE
 
-    if setting not in SETTINGS:
-        raise ValueError(f"unknown evaluation setting {setting!r}; settings: {', '.join(SETTINGS)}")
+    if setting not in ALL_SETTINGS:
+        raise ValueError(f"unknown evaluation setting {setting!r}; settings: {', '.join(ALL_SETTINGS)}")
     scenarios = scenario_set(setting) if scenarios is None else list(scenarios)
     if max_episodes is not None:
         scenarios = scenarios[:max_episodes]
@@ -249,15 +255,19 @@ def evaluate(
             frames = [obs["image"]] if (video and i == 0) else None
             sound = [obs["audio"]] if frames is not None else []
             steps, done = 0, False
+            in_view = 0 if info["clock_in_view"] else None
             while not done:
                 obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
                 steps += 1
                 done = terminated or truncated
+                if in_view is None and info["clock_in_view"]:
+                    in_view = steps
                 if frames is not None:
                     frames.append(obs["image"])
                     sound.append(obs["audio"])
             report.episodes.append(EpisodeOutcome(_scenario_label(sc), int(sc.seed), bool(info["success"]),
-                                                  bool(info["precise_success"]), steps, *_where_it_ended(env, sc)))
+                                                  bool(info["precise_success"]), steps, *_where_it_ended(env, sc),
+                                                  env.hold_steps, env.sound_end_step, in_view))
             if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)

@@ -20,8 +20,9 @@ except ImportError:
 
 import gymnasium as _gym  # noqa: E402
 
+from ..settings import ALL_SETTINGS, MEMORY_SETTINGS, SETTINGS  # noqa: E402
 from .env import ACTION_NAMES, CONTROL_RATE, MAX_EPISODE_STEPS, STATE_NAMES, RingOffEnv  # noqa: E402
-from .scenarios import SETTINGS, Scenario, sample_scenario, sample_training_scenario, scenario_set  # noqa: E402
+from .scenarios import Scenario, sample_scenario, sample_training_scenario, scenario_set  # noqa: E402
 
 ENV_ID = "soundact/RingOff-v0"
 
@@ -31,9 +32,11 @@ if ENV_ID not in _gym.registry:
 
 __all__ = [
     "ACTION_NAMES",
+    "ALL_SETTINGS",
     "CONTROL_RATE",
     "ENV_ID",
     "MAX_EPISODE_STEPS",
+    "MEMORY_SETTINGS",
     "SETTINGS",
     "STATE_NAMES",
     "RingOffEnv",

@@ -18,11 +18,12 @@ from typing import cast
 
 import numpy as np
 
+from ..settings import MEMORY_SETTINGS, SETTINGS
 from . import scene
 from .env import ACTION_NAMES, BLOCK, CONTROL_RATE, STATE_NAMES, RingOffEnv
 from .errors import SimError
 from .expert import ScriptedExpert, run_episode
-from .scenarios import SETTINGS, SIDES, sample_scenario
+from .scenarios import SIDES, sample_scenario
 from .sounds import FS
 
 FORMAT_KEY = "sim"
@@ -34,7 +35,8 @@ class CollectError(SimError):
     """The output folder cannot be used for this collection; the message says why."""
 
 
-def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sides: str = "alternate") -> dict:
+def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sides: str = "alternate",
+                 memory_mix: float = 0.0) -> dict:
     env_kwargs = json.loads(json.dumps(env_kwargs))  # as it will read back from the store (tuples become lists)
     return {
         "control_rate": CONTROL_RATE,
@@ -48,16 +50,28 @@ def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sid
         "units": {"state": "m (x, y, z world) and 0/1 press", "action": "m per step (relative translation)", "audio": "full scale = 1"},
         "source": "sim",
         FORMAT_KEY: {"task": "ring-off", "setting": setting, "seed": int(seed), "env": dict(env_kwargs), "expert": "ScriptedExpert",
-                     "sides": sides},
+                     "sides": sides, **({"memory_mix": float(memory_mix)} if memory_mix else {})},
     }
+
+
+def episode_setting(setting: str, seed: int, index: int, memory_mix: float) -> str:
+    """The setting episode ``index`` is drawn from: ``setting``, or with probability ``memory_mix`` one of the
+    memory settings (each equally likely), by a draw of its own so the mix does not move the other episodes."""
+    if not memory_mix:
+        return setting
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), 0x4E40]))
+    if rng.random() >= memory_mix:
+        return setting
+    return MEMORY_SETTINGS[int(rng.integers(0, len(MEMORY_SETTINGS)))]
 
 
 def _check_compatible(path: Path, meta: dict, want: dict) -> None:
     have = meta.get(FORMAT_KEY)
     if not isinstance(have, dict):
         raise CollectError(f"{path}: holds a dataset that was not written by 'soundact sim collect'; choose another --out")
-    have = {"sides": "random", **have}  # stores from before the option drew every side at random
-    for key in ("setting", "seed", "env", "sides"):
+    have = {"sides": "random", "memory_mix": 0.0, **have}  # stores from before these options
+    want = {**want, FORMAT_KEY: {"memory_mix": 0.0, **want[FORMAT_KEY]}}
+    for key in ("setting", "seed", "env", "sides", "memory_mix"):
         if have.get(key) != want[FORMAT_KEY][key]:
             hint = " (`soundact sim collect --sides random` continues a dataset whose sides were drawn at random)" \
                 if key == "sides" else ""
@@ -99,6 +113,8 @@ def record_episode(env: RingOffEnv, expert: ScriptedExpert, seed: int, setting: 
         "clock_xy": [float(v) for v in scenario.clock_xy],
         "clock_side": scenario.clock_side,
         "clock_onset_step": int(cast(RingOffEnv, env.unwrapped).clock_onset_step),
+        "setting": scenario.setting,
+        "hold_steps": int(cast(RingOffEnv, env.unwrapped).hold_steps),
         "ee_start": [float(v) for v in scenario.ee_start],
         "success": bool(info["success"]),
         "precise_success": bool(info["precise_success"]),
@@ -120,8 +136,10 @@ def collect(
     progress: bool = True,
     after_episode: Callable[[int], None] | None = None,
     sides: str = "alternate",
+    memory_mix: float = 0.0,
 ):
-    """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store. ``sides``: ``alternate``
+    """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store. ``memory_mix``: the share of
+    episodes drawn from the memory settings instead of ``setting`` (0: none, today's data). ``sides``: ``alternate``
     (left, right, left, ...: balanced) or ``random`` (each seed draws its side)."""
     from ..data.store import EpisodeStore
 
@@ -133,9 +151,11 @@ def collect(
         raise CollectError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
     if sides not in SIDE_MODES:
         raise CollectError(f"sides must be one of {', '.join(SIDE_MODES)}, got {sides!r}")
+    if isinstance(memory_mix, bool) or not isinstance(memory_mix, (int, float)) or not 0.0 <= memory_mix <= 1.0:
+        raise CollectError(f"memory_mix must be a share in [0, 1], got {memory_mix!r}")
     env_kwargs = dict(env_kwargs or {})
     out = Path(out)
-    meta = dataset_meta(image_size, seed, setting, env_kwargs, sides)
+    meta = dataset_meta(image_size, seed, setting, env_kwargs, sides, memory_mix)
     # build the env first: bad options fail before anything is written
     env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
     if out.exists():
@@ -160,7 +180,7 @@ def collect(
     try:
         for i in range(start, episodes):
             side = SIDES[i % 2] if sides == "alternate" else None
-            arrays, info = record_episode(env, expert, seed + i, setting, side)
+            arrays, info = record_episode(env, expert, seed + i, episode_setting(setting, seed, i, memory_mix), side)
             store.append_episode(**arrays, info=info)
             if bar is not None:
                 bar.update(1)

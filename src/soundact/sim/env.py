@@ -11,7 +11,7 @@ from gymnasium import spaces
 from . import scene
 from .acoustics import SPEED_OF_SOUND, Room, Source, StereoRenderer
 from .errors import SimError
-from .scenarios import SETTINGS, Scenario, check_region, sample_scenario
+from .scenarios import ALL_SETTINGS, Scenario, check_region, sample_scenario
 from .sounds import FS, ClockSound, WavLibrary, synthesise
 
 CONTROL_RATE = 20.0
@@ -32,7 +32,11 @@ class RingOffEnv(gym.Env):
     Action: float32 [3], the end effector's relative translation (dx, dy, dz) in metres for this step, each in
     [-max_step, max_step]. Pressing is moving down onto the clock's top.
     The episode terminates when the clock is pressed (info ``success``; ``precise_success`` when the tip is on the
-    red tag) and is truncated after ``max_episode_steps`` (280 = 14 s).
+    red tag) and is truncated after ``max_episode_steps`` (280 = 14 s) of free movement.
+
+    In the memory settings the clock stops (or beeps once) and the arm is *held*: for the first
+    :attr:`hold_steps` steps actions are ignored and the tip stays where it is (info ``held``), until the clock has
+    been silent for the scenario's ``hold_silence_s``; the time limit counts from the release.
 
     ``setting`` picks the scenario distribution a reset draws from when no scenario is passed; pass
     ``options={"scenario": s}`` for a fixed one (see :mod:`soundact.sim.scenarios`).
@@ -60,8 +64,8 @@ class RingOffEnv(gym.Env):
         render_image: bool = True,
         compute_audio: bool = True,
     ):
-        if setting not in SETTINGS:
-            raise SimError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+        if setting not in ALL_SETTINGS:
+            raise SimError(f"setting must be one of {', '.join(ALL_SETTINGS)}, got {setting!r}")
         if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 640:
             raise SimError(f"image_size must be an int in [16, 640] (pixels, square), got {image_size!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -135,6 +139,16 @@ class RingOffEnv(gym.Env):
         return self._steps
 
     @property
+    def hold_steps(self) -> int:
+        """Steps at the episode's start during which the arm is held still (0 outside the memory settings)."""
+        return self._hold_steps
+
+    @property
+    def sound_end_step(self) -> int | None:
+        """Privileged: the last step whose observation carries the clock's direct sound (None: it never stops)."""
+        return self._sound_end_step
+
+    @property
     def clock_onset_step(self) -> int:
         """Privileged: the first step whose observation carries the clock's sound (0 = already in the reset
         observation). The clock beeps in groups with silent gaps, so an episode can start in a gap; a listener
@@ -181,6 +195,9 @@ class RingOffEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise SimError(f"action must be finite, got {a.tolist()}")
         a = np.clip(a, -self.max_step, self.max_step)  # a real arm's velocity limit, not an error
+        held = self._steps < self._hold_steps
+        if held:
+            a = np.zeros(3)  # the arm is held: the policy is asked, the tip does not move
         tip_before = self._tip
         self._tip, pushed = scene.move_tip(self._tip, a, self._obstacles)
         self._steps += 1
@@ -196,10 +213,10 @@ class RingOffEnv(gym.Env):
         audio = self._audio_step(tip_before, mute_clock=success)
         obs = self._observation(audio, pressed)
         terminated = bool(success)
-        truncated = bool(not terminated and self._steps >= self.max_episode_steps)
+        truncated = bool(not terminated and self._steps >= self.max_episode_steps + self._hold_steps)
         self._done = terminated or truncated
         reward = (1.0 + (0.5 if precise else 0.0)) if success else 0.0
-        return obs, reward, terminated, truncated, self._info(success, precise, owner)
+        return obs, reward, terminated, truncated, self._info(success, precise, owner, held)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -221,16 +238,67 @@ class RingOffEnv(gym.Env):
         self._scene.configure(s.clock_xy, s.decoy_xy, s.clutter)
         self._scene.set_tip(self._tip)
         self._clock_onset_step = 0
+        self._sound_end_step: int | None = None
+        self._hold_steps = 0
         if self.compute_audio:
             self._renderer = self._build_audio(s)
+        elif s.clock_stop_s is not None or s.beep_s is not None:
+            # no audio rendered, but the hold (which is part of the task) still follows the clock's timeline
+            clock, clock_pos = self._clock_signal(s)
+            self._clock_onset_step = self._onset_step(clock, clock_pos, s.ee_start)
+            self._set_hold(s, clock, clock_pos)
+
+    def _n_blocks(self, s: Scenario) -> int:
+        """Audio blocks an episode can need: the time limit, plus the hold of a memory setting (at most the
+        sound, its onset and the silence: bounded by the scenario's fields)."""
+        extra = 0
+        if s.hold_silence_s:
+            sound = s.clock_stop_s if s.clock_stop_s is not None else (s.beep_onset_s + (s.beep_s or 0.0))
+            extra = int(np.ceil((sound + s.hold_silence_s + 2.0) * CONTROL_RATE))  # + the alarm's longest gap
+        return self.max_episode_steps + 1 + extra
+
+    def _clock_signal(self, s: Scenario) -> tuple[np.ndarray, np.ndarray]:
+        """The clock's mono signal (in the renderer's source time) and its position. The memory settings stop it
+        (a 3 ms fade, as the beeps have) or replace it by one beep; the paper's settings leave it ringing."""
+        need = StereoRenderer.required_length(self.room, FS, BLOCK, self._n_blocks(s))
+        rng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))
+        sound = ClockSound.sample(rng)
+        clock_pos = np.array([s.clock_xy[0], s.clock_xy[1], scene.SOUND_HEIGHT])
+        if s.beep_s is not None:
+            # source sample i reaches the output at i - offset + delay: put the beep's start at beep_onset_s of
+            # the episode's audio (delay aside), one beep in a pattern longer than the episode
+            offset = StereoRenderer.delay_pad(self.room, FS) + BLOCK
+            period = need / FS + 1.0
+            start = (offset + int(round(s.beep_onset_s * FS))) / FS
+            single = ClockSound(sound.freq, 1, float(s.beep_s), period, period - start).render(need, FS)
+            alarm = sound.render(need, FS)  # the beep is as loud as the alarm's beeps (not scaled to its RMS)
+            return (single * (np.abs(alarm).max() / max(float(np.abs(single).max()), 1e-12))).astype(np.float32), clock_pos
+        clock = sound.render(need, FS)
+        if s.clock_stop_s is not None:
+            loud = np.flatnonzero(np.abs(clock) > 0.05 * float(np.max(np.abs(clock))))
+            stop = int(loud[0]) + int(round(s.clock_stop_s * FS)) if len(loud) else 0
+            fade = int(0.003 * FS)
+            clock = clock.copy()
+            clock[stop:stop + fade] *= np.linspace(1.0, 0.0, len(clock[stop:stop + fade]), dtype=clock.dtype)
+            clock[stop + fade:] = 0.0
+        return clock, clock_pos
+
+    def _set_hold(self, s: Scenario, clock: np.ndarray, clock_pos: np.ndarray) -> None:
+        """The last step with the clock's direct sound, and the hold: until it has been silent hold_silence_s."""
+        loud = np.flatnonzero(np.abs(clock) > 1e-4)
+        if not len(loud):
+            return
+        self._sound_end_step = self._arrival_step(int(loud[-1]), clock_pos, s.ee_start)
+        if s.hold_silence_s:
+            self._hold_steps = self._sound_end_step + int(np.ceil(s.hold_silence_s * CONTROL_RATE))
 
     def _build_audio(self, s: Scenario) -> StereoRenderer:
-        n_blocks = self.max_episode_steps + 1
-        need = StereoRenderer.required_length(self.room, FS, BLOCK, n_blocks)
-        rng = np.random.default_rng(np.random.SeedSequence([s.seed, 0xA0D10]))
-        clock = ClockSound.sample(rng).render(need, FS)
-        clock_pos = np.array([s.clock_xy[0], s.clock_xy[1], scene.SOUND_HEIGHT])
+        n_blocks = self._n_blocks(s)
+        clock, clock_pos = self._clock_signal(s)
+        need = len(clock)
         self._clock_onset_step = self._onset_step(clock, clock_pos, s.ee_start)
+        if s.clock_stop_s is not None or s.beep_s is not None:
+            self._set_hold(s, clock, clock_pos)
         level = CLOCK_LEVEL * 10 ** (s.clock_level_db / 20)
         sources = [Source(clock, clock_pos, level, "clock")]
         for i, d in enumerate(s.distractors):
@@ -252,16 +320,20 @@ class RingOffEnv(gym.Env):
         )
 
     def _onset_step(self, clock: np.ndarray, clock_pos: np.ndarray, tip) -> int:
-        # output sample s reads the source at offset + s - delay (StereoRenderer's time base); observation k >= 1
-        # holds samples [(k - 1) * BLOCK, k * BLOCK), observation 0 the block before the start
         loud = np.flatnonzero(np.abs(clock) > 0.05 * float(np.max(np.abs(clock))))
         if len(loud) == 0:
             return 0
+        return self._arrival_step(int(loud[0]), clock_pos, tip)
+
+    def _arrival_step(self, source_sample: int, clock_pos: np.ndarray, tip) -> int:
+        """The step whose observation carries the clock's ``source_sample`` at the nearer microphone. Output
+        sample s reads the source at offset + s - delay (StereoRenderer's time base); observation k >= 1 holds
+        samples [(k - 1) * BLOCK, k * BLOCK), observation 0 the block before the start."""
         offset = StereoRenderer.delay_pad(self.room, FS) + BLOCK
         mics = np.asarray(tip, dtype=float)[None] + self._mic_offsets
         delay = float(np.min(np.linalg.norm(mics - clock_pos, axis=1))) * FS / SPEED_OF_SOUND
-        s_on = int(loud[0]) - offset + delay
-        return max(0, int(np.floor(s_on / BLOCK)) + 1)
+        s_out = source_sample - offset + delay
+        return max(0, int(np.floor(s_out / BLOCK)) + 1)
 
     def _audio_start(self) -> np.ndarray:
         if self._renderer is None:
@@ -281,7 +353,7 @@ class RingOffEnv(gym.Env):
         state = np.array([*self._tip, 1.0 if pressed else 0.0], dtype=np.float32)
         return {"image": image, "state": state, "audio": audio}
 
-    def _info(self, success: bool, precise: bool, pressed: str | None) -> dict[str, Any]:
+    def _info(self, success: bool, precise: bool, pressed: str | None, held: bool = False) -> dict[str, Any]:
         s = self.scenario
         return {
             "success": bool(success),
@@ -293,5 +365,6 @@ class RingOffEnv(gym.Env):
             "setting": s.setting,
             "scenario": s.name or str(s.seed),
             "clock_in_view": self.clock_in_view(),
+            "held": bool(held),  # this step's action was ignored: the arm is held (memory settings)
         }
 

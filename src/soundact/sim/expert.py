@@ -60,8 +60,9 @@ class ScriptedExpert:
         r = self._rng
         a = np.zeros(3)
 
-        # the reaction time counts from the first beep the microphones pick up
-        if u.steps < u.clock_onset_step + self.reaction:
+        # the reaction time counts from the first beep the microphones pick up; while the arm is held (the memory
+        # settings) the operator waits as well, so the recorded actions say "stay" rather than moves that did not happen
+        if u.steps < max(u.clock_onset_step + self.reaction, getattr(u, "hold_steps", 0)):
             if self.noise:
                 a[:2] = r.normal(0.0, 0.001, 2)  # the operator's hand settling on the controls
             return self._out(a, max_step)

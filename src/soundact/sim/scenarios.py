@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..settings import SETTINGS
+from ..settings import ALL_SETTINGS, HOLD_SILENCE_S, MEMORY_SETTINGS
 from . import scene
 from .errors import SimError
 from .sounds import DISTRACTOR_KINDS
@@ -32,7 +32,13 @@ EE_START = (0.42, 0.0, 0.25)
 RANDOM_INIT_X = (0.30, 0.45)
 RANDOM_INIT_Y = (-0.40, 0.40)
 
-_SET_BASE_SEEDS = {"in_distribution": 1_000_000, "unseen_distractors": 2_000_000, "clutter_decoy": 3_000_000, "random_init": 4_000_000}
+_SET_BASE_SEEDS = {"in_distribution": 1_000_000, "unseen_distractors": 2_000_000, "clutter_decoy": 3_000_000,
+                   "random_init": 4_000_000, "sound_stops_0.5s": 5_000_000, "sound_stops_1s": 5_100_000,
+                   "sound_stops_2s": 5_200_000, "single_beep": 5_300_000, "stops_with_distractor": 5_400_000}
+# the memory settings' sounds: how long the alarm rings before it stops, and the single beep's length and onset
+SOUND_STOPS_S = {"sound_stops_0.5s": 0.5, "sound_stops_1s": 1.0, "sound_stops_2s": 2.0, "stops_with_distractor": 1.0}
+SINGLE_BEEP_S = (0.15, 0.30)
+SINGLE_BEEP_ONSET_S = (0.0, 0.4)  # uniform within one executed action chunk (8 steps at 20 Hz)
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,13 @@ class Scenario:
     clock_level_db: float = 0.0
     name: str = ""
     notes: tuple[str, ...] = field(default=())
+    # beyond the paper (the memory settings): the alarm goes silent this long after its first beep reaches the
+    # microphones; or it sounds one beep of beep_s seconds, beep_onset_s into the episode; and the arm is held still
+    # until the clock has been silent for hold_silence_s (0: no hold, the paper's settings)
+    clock_stop_s: float | None = None
+    beep_s: float | None = None
+    beep_onset_s: float = 0.0
+    hold_silence_s: float = 0.0
 
     @property
     def clock_side(self) -> str:
@@ -76,8 +89,20 @@ class Scenario:
         where = f"scenario {self.name or self.seed!r}"
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise SimError(f"{where}: seed must be a non-negative int, got {self.seed!r}")
-        if self.setting not in SETTINGS:
-            raise SimError(f"{where}: setting must be one of {', '.join(SETTINGS)}, got {self.setting!r}")
+        if self.setting not in ALL_SETTINGS:
+            raise SimError(f"{where}: setting must be one of {', '.join(ALL_SETTINGS)}, got {self.setting!r}")
+        if self.clock_stop_s is not None and not (0.05 <= self.clock_stop_s <= 10.0):
+            raise SimError(f"{where}: clock_stop_s must be in [0.05, 10] s, got {self.clock_stop_s!r}")
+        if self.beep_s is not None and not (0.02 <= self.beep_s <= 1.0):
+            raise SimError(f"{where}: beep_s must be in [0.02, 1] s, got {self.beep_s!r}")
+        if not (0.0 <= self.beep_onset_s <= 5.0):
+            raise SimError(f"{where}: beep_onset_s must be in [0, 5] s, got {self.beep_onset_s!r}")
+        if self.beep_s is not None and self.clock_stop_s is not None:
+            raise SimError(f"{where}: beep_s (one beep) and clock_stop_s (an alarm that stops) exclude each other")
+        if not (0.0 <= self.hold_silence_s <= 10.0):
+            raise SimError(f"{where}: hold_silence_s must be in [0, 10] s, got {self.hold_silence_s!r}")
+        if self.hold_silence_s and self.clock_stop_s is None and self.beep_s is None:
+            raise SimError(f"{where}: hold_silence_s needs a sound that ends (clock_stop_s or beep_s)")
         _check_on_table(self.clock_xy, scene.CLOCK_HALF, f"{where}: clock_xy")
         if abs(self.clock_xy[1]) < 1e-6:
             raise SimError(f"{where}: clock_xy y must be left (> 0) or right (< 0) of the centre line, got 0")
@@ -220,12 +245,14 @@ def _clutter(rng, avoid: list[tuple[tuple[float, float], np.ndarray]], n: int) -
 def sample_scenario(setting: str, seed: int, side: str | None = None, region=None, distractor: str | None = None,
                     distractor_side: str | None = None, start: str | None = None) -> Scenario:
     """One episode of ``setting``'s distribution, determined by ``seed`` (and the optional choices)."""
-    if setting not in SETTINGS:
-        raise SimError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+    if setting not in ALL_SETTINGS:
+        raise SimError(f"setting must be one of {', '.join(ALL_SETTINGS)}, got {setting!r}")
     base = sample_training_scenario(seed, side=side, region=region)
     rng = _rng(seed + 7_777_777)
     if setting == "in_distribution":
         return base
+    if setting in MEMORY_SETTINGS:
+        return _memory_scenario(base, setting, rng, distractor)
     if setting == "unseen_distractors":
         kind = distractor or DISTRACTOR_KINDS[int(rng.integers(0, len(DISTRACTOR_KINDS)))]
         if kind not in DISTRACTOR_KINDS:
@@ -269,10 +296,33 @@ def sample_scenario(setting: str, seed: int, side: str | None = None, region=Non
     return replace(base, setting=setting, ee_start=p, notes=(f"{kind} start",))
 
 
+def _memory_scenario(base: Scenario, setting: str, rng: np.random.Generator, distractor: str | None) -> Scenario:
+    """A memory setting's episode: the training scenario whose clock stops (or beeps once), the arm held until the
+    silence is longer than any audio window (:data:`~soundact.settings.HOLD_SILENCE_S`)."""
+    if setting == "single_beep":
+        beep = float(rng.uniform(*SINGLE_BEEP_S))
+        onset = float(rng.uniform(*SINGLE_BEEP_ONSET_S))
+        return replace(base, setting=setting, beep_s=beep, beep_onset_s=onset, hold_silence_s=HOLD_SILENCE_S,
+                       notes=(f"one {beep * 1000:.0f} ms beep at {onset:.2f} s",))
+    stop = SOUND_STOPS_S[setting]
+    out = replace(base, setting=setting, clock_stop_s=stop, hold_silence_s=HOLD_SILENCE_S,
+                  notes=(f"the alarm stops {stop:g} s after its first beep",))
+    if setting == "stops_with_distractor":
+        # a distractor on the other side that keeps sounding after the clock stops: the side the arm should go
+        # is then the one where nothing can be heard any more
+        kind = distractor or DISTRACTOR_KINDS[int(rng.integers(0, len(DISTRACTOR_KINDS)))]
+        if kind not in DISTRACTOR_KINDS:
+            raise SimError(f"distractor must be one of {', '.join(DISTRACTOR_KINDS)}, got {kind!r}")
+        other = "right" if base.clock_side == "left" else "left"
+        d = Distractor(kind, _distractor_position(rng, other), float(rng.uniform(-3.0, 3.0)))
+        out = replace(out, distractors=(d,), notes=(*out.notes, f"{kind} from the {other}, sounding throughout"))
+    return out
+
+
 def scenario_set(name: str) -> list[Scenario]:
     """The ten fixed evaluation episodes of a setting (seeds disjoint from any training seed below 1 000 000)."""
-    if name not in SETTINGS:
-        raise SimError(f"scenario set must be one of {', '.join(SETTINGS)}, got {name!r}")
+    if name not in ALL_SETTINGS:
+        raise SimError(f"scenario set must be one of {', '.join(ALL_SETTINGS)}, got {name!r}")
     base = _SET_BASE_SEEDS[name]
     out: list[Scenario] = []
     if name == "unseen_distractors":
