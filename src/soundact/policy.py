@@ -1,4 +1,4 @@
-"""A policy assembled from a spec: encoders -> fusion -> (+ state) -> head.
+"""A policy assembled from a spec: encoders -> (memory) -> fusion -> (+ state) -> head.
 
 ``SoundActPolicy(spec)`` looks every component up in its registry, validates its params with the
 component's own model and builds it with the sizes the spec implies. The normaliser of state and actions
@@ -24,10 +24,11 @@ if TYPE_CHECKING:
     from .encoders.vision.base import VisionEncoder
     from .fusion.base import Fusion
     from .heads.base import ActionHead
+    from .memory.base import AudioMemory
 
 log = logging.getLogger(__name__)
 
-VISION, AUDIO = 0, 1  # modality ids of the fusion's tokens
+VISION, AUDIO, MEMORY = 0, 1, 2  # modality ids of the fusion's tokens
 
 
 def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> Any:  # an instance of the registered class
@@ -60,6 +61,7 @@ class SoundActPolicy(nn.Module):
     # what build_component returns for each slot (declared: nn.Module types its attributes as Tensor | Module)
     vision: VisionEncoder | None
     audio: AudioEncoder | None
+    memory: AudioMemory | None
     fusion: Fusion
     head: ActionHead
 
@@ -82,6 +84,18 @@ class SoundActPolicy(nn.Module):
                 channels=obs.audio_channels,
             )
             modality_ids += [AUDIO] * self.audio.n_tokens
+        self.memory = None
+        if spec.memory is not None:
+            memory = build_component(
+                "memory", spec.memory, "memory", width=width, sample_rate=obs.audio_rate, state_dim=obs.state_dim,
+                audio_channels=obs.audio_channels, control_rate=obs.control_rate,
+            )
+            if memory.n_tokens:  # `none` adds nothing: the policy is the one without a memory
+                if self.audio is None:
+                    raise SpecError(f"memory {spec.memory.name!r}", [
+                        ("memory", "needs an audio_encoder: a policy that does not hear has nothing to remember")])
+                self.memory = memory
+                modality_ids += [MEMORY] * memory.n_tokens
         self.register_buffer("modality_ids", torch.tensor(modality_ids, dtype=torch.long), persistent=False)
         # a fusion that sets ``wants_modality_ids`` is also told each token's modality when it is built
         try:
@@ -89,7 +103,8 @@ class SoundActPolicy(nn.Module):
         except RegistryError:
             layout = False  # build_component reports the unknown name
         self.fusion = build_component(
-            "fusion", spec.fusion, "fusion", width=width, n_tokens=len(modality_ids), n_modalities=2,
+            "fusion", spec.fusion, "fusion", width=width, n_tokens=len(modality_ids),
+            n_modalities=3 if self.memory is not None else 2,
             **({"modality_ids": tuple(modality_ids)} if layout else {}),
         )
         self.cond_dim = width + obs.n_obs_steps * obs.state_dim
@@ -146,9 +161,37 @@ class SoundActPolicy(nn.Module):
             for aug in self.audio_augment:
                 audio = aug(audio)
             tokens.append(self.audio(audio))
+        if self.memory is not None:
+            tokens.append(self.memory(self.memory_state(obs), obs["state"][:, -1].float()))
         fused = self.fusion(torch.cat(tokens, dim=1), self.modality_ids)
         state = self.normalizer.normalize("state", obs["state"].float()).flatten(1)
         return torch.cat([fused, state.to(fused.dtype)], dim=-1)
+
+    def memory_state(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The memory's state for this batch: given (``memory_state``, as a runner carries it), or unrolled over
+        the window's history (``history``, ``history_state``, ``history_mask``, as training windows carry it)."""
+        memory = self.memory
+        assert memory is not None
+        if "memory_state" in obs:
+            state = obs["memory_state"]
+            if state.dim() != 2 or state.shape[1] != memory.state_dim:
+                raise ObservationError(f"observation 'memory_state': expected [batch, {memory.state_dim}], "
+                                       f"got {list(state.shape)}")
+            return state.float()
+        if "history" not in obs:
+            raise ObservationError(
+                "this policy has an audio memory, whose state must be carried from step to step: run it through "
+                "PolicyRunner / AsyncPolicyRunner (they update it at every step and reset it per episode), or pass "
+                "'memory_state' (or, as training does, 'history', 'history_state' and 'history_mask')"
+            )
+        h = memory.history_steps
+        feats, poses, mask = obs["history"], obs.get("history_state"), obs.get("history_mask")
+        if poses is None or mask is None or feats.dim() != 3 or feats.shape[1] != h or mask.shape != feats.shape[:2]:
+            raise ObservationError(
+                f"observation 'history': expected [batch, {h}, features] with 'history_state' [batch, {h}, state] and "
+                f"'history_mask' [batch, {h}]; got {list(feats.shape)}"
+            )
+        return memory.scan(feats.float(), poses.float(), mask.bool())
 
     # -- training and inference ------------------------------------------------------------------------
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

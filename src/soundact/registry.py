@@ -39,6 +39,7 @@ KINDS: dict[str, str] = {
     "fusion": "soundact.fusions",
     "head": "soundact.heads",
     "augmentation": "soundact.augmentations",
+    "memory": "soundact.memories",
 }
 
 

@@ -53,6 +53,10 @@ MAX_NODES = 100_000
 MAX_FILE_BYTES = 1 << 20  # a spec file is a few KB
 
 
+#: the single-component slots of a policy spec, in the order data flows through them (augmentations are a list)
+COMPONENT_SLOTS = ("audio_encoder", "vision_encoder", "memory", "fusion", "head")
+
+
 class ComponentParams(StrictModel):
     """Base of every component's ``Params`` model."""
 
@@ -138,6 +142,9 @@ class PolicySpec(StrictModel):
     action: ActionSpec = Field(default_factory=ActionSpec)
     audio_encoder: ComponentSpec | None = None
     vision_encoder: ComponentSpec | None = None
+    memory: ComponentSpec | None = Field(
+        None, description="an audio memory between the encoders and the fusion (soundact.memory); none: the paper's"
+    )
     fusion: ComponentSpec
     head: ComponentSpec
     augmentations: list[ComponentSpec] = Field(default_factory=list)
@@ -171,7 +178,7 @@ class PolicySpec(StrictModel):
     def components(self) -> list[tuple[str, str, ComponentSpec]]:
         """(kind, field path, spec) for every component slot that is set."""
         out: list[tuple[str, str, ComponentSpec]] = []
-        for kind in ("audio_encoder", "vision_encoder", "fusion", "head"):
+        for kind in COMPONENT_SLOTS:
             cs = getattr(self, kind)
             if cs is not None:
                 out.append((kind, kind, cs))
@@ -338,7 +345,7 @@ def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
 # is a partial spec (a profile file, a built-in profile name, a dict, or one ``key.path=value`` assignment).
 # Components are adjusted by *name* (``components:``, ``replace:``), never by slot, so a profile only touches
 # the components it names and a plugin's encoder never receives another encoder's parameters.
-_COMPONENT_SLOTS = ("audio_encoder", "vision_encoder", "fusion", "head")
+_COMPONENT_SLOTS = COMPONENT_SLOTS
 _SUFFIX_CHARS = ("@", "+", "-")
 
 
@@ -724,5 +731,9 @@ def same_spec(a: PolicySpec | str | dict, b: PolicySpec | str | dict) -> bool:
 
 
 def dump_spec(spec: PolicySpec) -> str:
-    """The resolved spec as YAML: enough to rebuild the model."""
-    return yaml.safe_dump(spec.model_dump(mode="json"), sort_keys=False)
+    """The resolved spec as YAML: enough to rebuild the model. A spec without a memory is written without the
+    slot, as before memories existed, so its resolved text (and every run and checkpoint made from it) is unchanged."""
+    data = spec.model_dump(mode="json")
+    if data.get("memory") is None:
+        data.pop("memory", None)
+    return yaml.safe_dump(data, sort_keys=False)

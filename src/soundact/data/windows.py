@@ -12,6 +12,9 @@ One item per step t of every selected episode (as the paper, after Diffusion Pol
   with zeros (relative actions: "stay"; the default) or by repeating the last action. ``action_is_pad``
   (bool [horizon]) marks the padded steps.
 - ``episode``, ``step``: where the item comes from.
+- with an audio memory attached (:meth:`ObservationWindows.attach_memory`): ``history`` float32 [H, F], the memory's
+  per-step features of the H steps ending at t; ``history_state`` [H, D] the states of those steps; and
+  ``history_mask`` bool [H], False for the steps before the episode's start (left-padded).
 
 Audio is resampled per window with a fixed sinc kernel (``torchaudio.transforms.Resample``, built once):
 the window is read with a margin of the kernel's width on each side, aligned to the resampler's period,
@@ -24,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -156,6 +159,26 @@ class ObservationWindows(Dataset):
         self.in_memory = bool(in_memory)
         self._frames = st.read_steps("image", 0, n) if self.in_memory else None
         self._audio_cache: dict[int, torch.Tensor] = {}
+        self._memory: Any = None  # an AudioMemory (soundact.memory.base), attached by the trainer
+        self._features: dict[int, torch.Tensor] = {}
+
+    def attach_memory(self, memory) -> None:
+        """Give each item the history an audio memory is unrolled over (see the module docstring). The features
+        are computed once per episode, on the whole episode's audio at the policy's rate."""
+        self._memory = memory
+        self._features = {}
+
+    def _episode_features(self, e: int) -> torch.Tensor:
+        feats = self._features.get(e)
+        if feats is None:
+            memory = self._memory
+            s0, T = int(self._ep_start[e]), int(self._ep_len[e])
+            whole = self._whole_audio(e)
+            ends = torch.tensor([self._resampler.end_index(int(self._audio_index[s0 + t]) - int(self._audio_start[e]))
+                                 for t in range(T)])
+            with torch.no_grad():
+                feats = self._features[e] = memory.episode_features(whole, ends).float()
+        return feats
 
     def _check_compatible(self) -> None:
         st, obs, act = self.store, self.obs, self.act
@@ -224,7 +247,7 @@ class ObservationWindows(Dataset):
             action[is_pad] = 0.0
 
         audio = self._audio_window(e, int(self._audio_index[s0 + t]) - int(self._audio_start[e]))
-        return {
+        item = {
             "image": image,
             "state": state,
             "audio": audio,
@@ -233,6 +256,20 @@ class ObservationWindows(Dataset):
             "episode": torch.tensor(e),
             "step": torch.tensor(t),
         }
+        if self._memory is not None:
+            item.update(self._history(e, t))
+        return item
+
+    def _history(self, e: int, t: int) -> dict[str, torch.Tensor]:
+        h = self._memory.history_steps
+        s0 = int(self._ep_start[e])
+        steps = np.arange(t - h + 1, t + 1)
+        valid = steps >= 0
+        k = np.clip(steps, 0, None)
+        feats = self._episode_features(e)[torch.from_numpy(k)]
+        feats[torch.from_numpy(~valid)] = 0.0
+        states = torch.from_numpy(np.ascontiguousarray(self._state[s0 + k], dtype=np.float32))
+        return {"history": feats, "history_state": states, "history_mask": torch.from_numpy(valid)}
 
     def _images(self, frames: np.ndarray) -> torch.Tensor:
         x = torch.from_numpy(np.ascontiguousarray(frames))  # [T, H, W, 3] uint8
@@ -246,6 +283,18 @@ class ObservationWindows(Dataset):
             return y.round().clamp(0, 255).to(torch.uint8)
         return x
 
+    def _whole_audio(self, e: int) -> torch.Tensor:
+        """Episode ``e``'s whole audio at the policy's rate (kept in memory with ``in_memory``)."""
+        whole = self._audio_cache.get(e)
+        if whole is None:
+            a0, n = int(self._audio_start[e]), int(self._audio_len[e])
+            c = self.obs.audio_channels
+            whole = self._resampler.span(lambda a, b: self.store.read_audio(a0 + a, a0 + b)[:c], n, 0,
+                                         self._resampler.end_index(n))
+            if self.in_memory:
+                self._audio_cache[e] = whole
+        return whole
+
     def _audio_window(self, e: int, end_local: int) -> torch.Tensor:
         a0, n = int(self._audio_start[e]), int(self._audio_len[e])
         c = self.obs.audio_channels
@@ -258,9 +307,7 @@ class ObservationWindows(Dataset):
 
         if not self.in_memory:
             return rs.span(read, n, j0, j1).contiguous()
-        whole = self._audio_cache.get(e)
-        if whole is None:
-            whole = self._audio_cache[e] = rs.span(read, n, 0, rs.end_index(n))
+        whole = self._whole_audio(e)
         out = torch.zeros((c, self._n_audio), dtype=torch.float32)
         lo, hi = max(j0, 0), min(j1, whole.shape[1])
         if hi > lo:

@@ -49,6 +49,9 @@ def check_sample_rate(name: str, value) -> int:
     return rate
 
 
+RESAMPLE_CONTEXT = 256  # input samples of context around a resampled tail (more than the sinc kernel's width)
+
+
 class StereoRingBuffer:
     def __init__(self, channels: int, input_rate: int, seconds: float, output_rate: int):
         if isinstance(channels, bool) or not isinstance(channels, (int, np.integer)) or channels < 1:
@@ -150,6 +153,18 @@ class StereoRingBuffer:
         if x.shape[-1] != self.out_samples:  # rounding of odd rate ratios
             x = torch.nn.functional.pad(x, (max(0, self.out_samples - x.shape[-1]), 0))[..., -self.out_samples:]
         return x
+
+    def latest(self, samples: int) -> torch.Tensor:
+        """The last ``samples`` at the output rate, ``[channels, samples]``: only a short tail is resampled (with
+        the resampler's context before it), so this is cheap enough to run at every control step."""
+        ratio = self.input_rate / self.output_rate
+        need = min(self.capacity, int(np.ceil(samples * ratio)) + 2 * RESAMPLE_CONTEXT)
+        x = torch.from_numpy(self._buf[:, -need:].copy())
+        if self.input_rate != self.output_rate:
+            x = torchaudio.functional.resample(x, self.input_rate, self.output_rate)
+        if x.shape[-1] < samples:
+            x = torch.nn.functional.pad(x, (samples - x.shape[-1], 0))
+        return x[..., -samples:]
 
     def window(self) -> torch.Tensor:
         """The last ``seconds`` at the output rate, ``[channels, out_samples]`` (zero-padded at the start)."""

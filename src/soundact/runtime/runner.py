@@ -30,6 +30,9 @@ from .errors import ObservationError, RunnerConfigError, UnsafeActionError
 # range on each side. The diffusion heads clip to the range itself; an MLP head may extrapolate a little. A policy
 # whose actions leave this band is broken (a damaged normaliser, a diverged head), not exploring.
 ACTION_MARGIN = 0.25
+# With an audio memory, a step whose position jumps further than this (m) is taken for a new episode that was not
+# reset: the simulator's arm moves at most 2.5 cm a step, a real arm under the rig's limits far less.
+MAX_POSE_JUMP = 0.2
 
 
 @dataclass
@@ -109,6 +112,7 @@ class PolicyRunner:
         self.uses_audio = policy.audio is not None
         self.autocast_bf16 = autocast_bf16
         self.seed = seed
+        self.memory = getattr(policy, "memory", None)  # an audio memory: its state is carried step to step
         norm = getattr(policy, "normalizer", None)  # a stand-in policy (tests, a user's wrapper) may have none
         self.action_bounds = norm.bounds("action", ACTION_MARGIN) if norm is not None and norm.is_fitted else None
         self.reset()
@@ -128,6 +132,8 @@ class PolicyRunner:
         self._stalls = 0
         self._stall_wait = 0.0
         self._discarded = 0
+        # the memory starts each episode empty: what it heard in the last one must not steer this one
+        self.memory_state = self.memory.initial_state(1, self.device) if self.memory is not None else None
 
     # -- observations ----------------------------------------------------------------------------------
     def check_observation(self, obs, audio_rate: int | None = None) -> _Observation:
@@ -142,6 +148,14 @@ class PolicyRunner:
             raise ObservationError(f"observation 'state': expected [{d}], got {list(state.shape)}")
         if not np.isfinite(state).all():
             raise ObservationError(f"observation 'state' contains NaN or Inf values: {state.tolist()}")
+        if self.memory is not None and self._states:
+            jump = float(np.linalg.norm(state[:3] - self._states[-1][:3]))
+            if jump > MAX_POSE_JUMP:
+                raise ObservationError(
+                    f"observation 'state': the arm moved {jump:.2f} m since the last step (more than {MAX_POSE_JUMP} m "
+                    "in one step): a new episode? Call reset() first, or this policy's audio memory carries the last "
+                    "episode's sound into it"
+                )
 
         image = None
         if self.uses_vision:
@@ -185,6 +199,18 @@ class PolicyRunner:
         self._states.append(o.state)
         self._images.append(o.image)
         self.steps += 1
+        if self.memory is not None:
+            self._update_memory(o.state)
+
+    @torch.no_grad()
+    def _update_memory(self, state: np.ndarray) -> None:
+        """One step of the memory: the newest frame's features and the arm's position, every control step (so
+        the memory hears every step, not only those a chunk is predicted at)."""
+        memory = self.memory
+        assert memory is not None and self.memory_state is not None  # called only for a policy with a memory
+        frame = self.audio.latest(memory.frame)[None, :2].to(self.device)
+        pose = torch.from_numpy(state[None, :3]).to(self.device)
+        self.memory_state = memory.step(self.memory_state, memory.step_features(frame), pose)
 
     def _push(self, obs: dict, audio_rate: int | None) -> None:
         self._commit(self.check_observation(obs, audio_rate))
@@ -196,6 +222,9 @@ class PolicyRunner:
             snap["image"] = np.stack(self._images)  # [T, H, W, 3] uint8
         if self.uses_audio:
             snap["audio"] = self.audio.snapshot()
+        if self.memory_state is not None:
+            # the state at the request (a copy), for a background chunk
+            snap["memory_state"] = self.memory_state.detach().cpu().numpy().copy()
         return snap
 
     def batch_from(self, snap: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -204,6 +233,8 @@ class PolicyRunner:
             batch["image"] = to_policy_images(torch.from_numpy(snap["image"]), self.obs_spec.image_size)[None]
         if "audio" in snap:
             batch["audio"] = self.audio.window_of(snap["audio"])[None]
+        if "memory_state" in snap:
+            batch["memory_state"] = torch.from_numpy(snap["memory_state"])
         return {k: v.to(self.device) for k, v in batch.items()}
 
     def observation_batch(self) -> dict[str, torch.Tensor]:

@@ -318,6 +318,8 @@ class Trainer:
         self.dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
                                           episodes=train_episodes if self.val_episodes else None, silent_audio=silent)
         self.policy = SoundActPolicy(spec)
+        if self.policy.memory is not None:  # each window then carries the history the memory is unrolled over
+            self.dataset.attach_memory(self.policy.memory)
         fit_normalizer(self.policy, self.dataset)  # on the training episodes only
         self.policy.to(dev)
         if dev.type == "cpu" and prepare_for_cpu_training(self.policy, self.use_bf16):
@@ -379,6 +381,8 @@ class Trainer:
         """A fixed set of held-out windows (read once), in batches on the device."""
         val = ObservationWindows(store, self.spec.observation, self.spec.action, episodes=self.val_episodes,
                                  verify=False, silent_audio=silent)  # the store was verified once, above
+        if self.policy.memory is not None:
+            val.attach_memory(self.policy.memory)
         n = min(VAL_ITEMS, len(val))
         picks = np.linspace(0, len(val) - 1, n).round().astype(int).tolist()
         size = max(1, self.spec.training.batch_size)

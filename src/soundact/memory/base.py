@@ -1,0 +1,87 @@
+"""The interface every audio memory implements.
+
+A memory sits between the encoders and the fusion and carries a state from one control step to the next. It is fed,
+at every control step, the per-step spatial features of the newest stereo frame (:mod:`.features`) and the arm's
+position (the state's first three values), and it adds ``n_tokens`` tokens (modality id 2) to the fusion's input.
+
+Its state is one tensor ``[B, state_dim]``, so a runner can carry it, copy it into a background chunk's snapshot and
+reset it per episode without knowing what it holds. Two ways through it, which must agree (a test checks):
+- :meth:`step` once per control step (the runner, on a robot or in the simulator);
+- :meth:`scan` over a window's history of steps (training: each window carries its last ``history_steps`` steps of
+  features, from the episode's start where it is shorter; gradients flow through the whole unroll, i.e.
+  back-propagation through ``history_steps`` steps).
+Built as ``cls(params, width=..., sample_rate=..., state_dim=..., audio_channels=..., control_rate=...)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .features import N_FEATURES, episode_features, frame_samples, spatial_features
+from .params import MemoryParams
+
+POSE_DIMS = 3  # the state's first three values: the end effector's position (m), as the simulator and synchroniser write it
+
+
+class AudioMemory(nn.Module):
+    Params: type[MemoryParams] = MemoryParams
+    n_tokens: int = 1
+    state_dim: int
+    summary_dim: int
+
+    def __init__(self, params: MemoryParams, *, width: int, sample_rate: int, state_dim: int, audio_channels: int,
+                 control_rate: float):
+        super().__init__()
+        if audio_channels < 2:
+            raise ValueError(f"an audio memory needs stereo audio (observation.audio_channels >= 2), got {audio_channels}: "
+                             "its features are inter-channel level and time differences")
+        if state_dim < POSE_DIMS:
+            raise ValueError(f"an audio memory needs the arm's position as the state's first {POSE_DIMS} values "
+                             f"(observation.state_dim >= {POSE_DIMS}), got {state_dim}")
+        lo, hi = params.band_hz
+        if hi > sample_rate / 2:
+            raise ValueError(f"band_hz {params.band_hz} reaches past the Nyquist frequency of the policy's audio "
+                             f"({sample_rate / 2:g} Hz)")
+        self.params = params
+        self.width, self.sample_rate, self.control_rate = width, int(sample_rate), float(control_rate)
+        self.frame = frame_samples(params.frame_s, self.sample_rate)
+        self.history_steps = params.history_steps
+        self.project = nn.Sequential(nn.Linear(self.summary_dim, width), nn.Mish(), nn.Linear(width, width))
+
+    # -- features (the same function for training and the runner) -------------------------------------------------
+    def step_features(self, frames: torch.Tensor) -> torch.Tensor:
+        """``frames`` [B, 2, frame] at the policy's rate -> features [B, N_FEATURES]."""
+        return spatial_features(frames, self.sample_rate, self.params.band_hz, self.params.max_lag_s)
+
+    def episode_features(self, audio: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+        """Every step of an episode: ``audio`` [C, n] at the policy's rate, ``ends`` [T] where each step's audio
+        ends -> [T, N_FEATURES]."""
+        return episode_features(audio, ends, self.sample_rate, self.frame, self.params.band_hz, self.params.max_lag_s)
+
+    # -- the state ------------------------------------------------------------------------------------------------
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        return torch.zeros(batch, self.state_dim, device=device)
+
+    def step(self, state: torch.Tensor, features: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+    def scan(self, features: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The state after ``features`` [B, H, F] and ``poses`` [B, H, 3]; steps where ``mask`` [B, H] is False
+        (before the episode's start) leave it unchanged."""
+        state = self.initial_state(features.shape[0], features.device)
+        for k in range(features.shape[1]):
+            new = self.step(state, features[:, k], poses[:, k])
+            state = torch.where(mask[:, k, None], new, state)
+        return state
+
+    def summary(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:  # pragma: no cover
+        """What the memory tells the policy, [B, summary_dim], given the arm's current position ``pose`` [B, 3]."""
+        raise NotImplementedError
+
+    def forward(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """The memory's tokens for the fusion, [B, n_tokens, width]."""
+        return self.project(self.summary(state, pose))[:, None]
+
+
+__all__ = ["N_FEATURES", "POSE_DIMS", "AudioMemory"]
