@@ -23,6 +23,7 @@ BUILT_INS = {
     "fusion": {"concat", "attention", "paper_attention"},
     "head": {"diffusion_unet", "mlp"},
     "augmentation": {"spatial_noise", "background_noise", "random_crop", "color_jitter"},
+    "memory": {"none", "bearing_latch", "gru"},
 }
 
 

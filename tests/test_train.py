@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -123,8 +124,9 @@ def test_killing_training_loses_only_the_steps_since_the_last_checkpoint(dataset
     step = read_policy_file(run)[2]["step"]
     assert step >= seen[-1] - 1
     assert load_train_state(run / "train_state.pt")["step"] >= step
+    planned = json.loads((run / "run.json").read_text())["total_steps"]  # the killed run's budget (its epochs)
     result = train(tiny_spec("audio_only", checkpoint_every=1), dataset, run, max_steps=50, progress=False)
-    assert result.steps == 50
+    assert result.steps == planned and planned > step
 
 
 def test_two_process_ddp_training_on_cpu_with_gloo(dataset, tmp_path):

@@ -18,7 +18,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
+    ValidationError,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from .errors import SoundactError
 from .registry import RegistryError, get_params_model
@@ -160,6 +170,15 @@ class PolicySpec(StrictModel):
         return self.model_dump(exclude={"composed_from"}) == other.model_dump(exclude={"composed_from"})
 
     __hash__ = None  # type: ignore[assignment]  # mutable, like every pydantic model
+
+    @model_serializer(mode="wrap")
+    def _without_an_empty_memory(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo) -> Any:
+        # a spec without a memory serialises as specs did before memories existed, so every resolved spec, run and
+        # checkpoint made from it reads the same text
+        data = handler(self)
+        if isinstance(data, dict) and data.get("memory", 0) is None:
+            data.pop("memory")
+        return data
 
     @field_validator("name")
     @classmethod
@@ -731,9 +750,5 @@ def same_spec(a: PolicySpec | str | dict, b: PolicySpec | str | dict) -> bool:
 
 
 def dump_spec(spec: PolicySpec) -> str:
-    """The resolved spec as YAML: enough to rebuild the model. A spec without a memory is written without the
-    slot, as before memories existed, so its resolved text (and every run and checkpoint made from it) is unchanged."""
-    data = spec.model_dump(mode="json")
-    if data.get("memory") is None:
-        data.pop("memory", None)
-    return yaml.safe_dump(data, sort_keys=False)
+    """The resolved spec as YAML: enough to rebuild the model."""
+    return yaml.safe_dump(spec.model_dump(mode="json"), sort_keys=False)

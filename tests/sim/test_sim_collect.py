@@ -100,7 +100,7 @@ def test_a_store_written_before_the_sides_option_resumes_as_random(tmp_path):
 def test_cli_collect_and_its_errors(tmp_path, capsys):
     assert main(["sim", "collect", "--out", str(tmp_path / "c"), "--episodes", "1", "--image-size", str(SIZE), "--no-progress"]) == 0
     assert "1 episodes" in capsys.readouterr().out
-    for flag, value, range_ in (("--image-size", "4", "[16, 640]"), ("--episodes", "0", ">= 1")):
+    for flag, value, range_ in (("--image-size", "4", "in [16, 640]"), ("--episodes", "0", ">= 1")):
         with pytest.raises(SystemExit) as info:  # argparse: the flag's range, before anything runs
             main(["sim", "collect", "--out", str(tmp_path / "d"), "--episodes", "1", flag, value, "--no-progress"])
         assert info.value.code == 2 and f"argument {flag}: expected an integer {range_}" in capsys.readouterr().err

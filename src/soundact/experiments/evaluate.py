@@ -76,6 +76,14 @@ def _scenario_label(s) -> str:
     return str(getattr(s, "name", None) or getattr(s, "label", None) or s)
 
 
+def episode_outcome(env, scenario, info: dict, steps: int, first_in_view_step: int | None) -> EpisodeOutcome:
+    """One episode's record from the env at its end (its final ``info``): the evaluation and a sim rig's run
+    (``soundact run --rig sim.yaml``) write the same record."""
+    return EpisodeOutcome(_scenario_label(scenario), int(scenario.seed), bool(info["success"]),
+                          bool(info["precise_success"]), steps, *_where_it_ended(env, scenario),
+                          env.hold_steps, env.sound_end_step, first_in_view_step)
+
+
 def save_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> None:
     from PIL import Image
 
@@ -265,9 +273,7 @@ def evaluate(
                 if frames is not None:
                     frames.append(obs["image"])
                     sound.append(obs["audio"])
-            report.episodes.append(EpisodeOutcome(_scenario_label(sc), int(sc.seed), bool(info["success"]),
-                                                  bool(info["precise_success"]), steps, *_where_it_ended(env, sc),
-                                                  env.hold_steps, env.sound_end_step, in_view))
+            report.episodes.append(episode_outcome(env, sc, info, steps, in_view))
             if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)

@@ -180,7 +180,7 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
                               audio_backend=audio_backend)
     report = None
     if rig.kind == "sim":
-        from ..experiments.evaluate import EpisodeOutcome, EvalReport, _scenario_label, _where_it_ended
+        from ..experiments.evaluate import EvalReport, episode_outcome
         from ..sim.scenarios import scenario_set
         from .sim_rig import SimEpisodes
 
@@ -216,13 +216,11 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
             outcome: dict[str, Any] = {"episode": i, "steps": steps}
             if dev.sim is not None:
                 assert report is not None  # a sim rig's run has its report
-                sc = plan.scenario(i)
-                info = dev.sim.info
-                outcome.update(scenario=_scenario_label(sc), seed=int(sc.seed), success=bool(info["success"]),
-                               precise_success=bool(info["precise_success"]))
-                report.episodes.append(EpisodeOutcome(outcome["scenario"], outcome["seed"], outcome["success"],
-                                                      outcome["precise_success"], steps,
-                                                      *_where_it_ended(dev.sim.env, sc)))
+                record = episode_outcome(dev.sim.env, plan.scenario(i), dev.sim.info, steps,
+                                         dev.sim.first_in_view_step)
+                outcome.update(scenario=record.scenario, seed=record.seed, success=record.success,
+                               precise_success=record.precise_success)
+                report.episodes.append(record)
             result.episodes.append(outcome)
             result.runner_stats.append(runner.stats().as_dict())
             log.info("episode %d: %s", i, outcome)

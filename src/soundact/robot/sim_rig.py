@@ -33,10 +33,12 @@ class SimArm:
         self.info: dict = {}
         self.steps = 0
         self.stops = 0
+        self.first_in_view_step: int | None = None
 
     def begin(self, scenario) -> None:
         obs, self.info = self.env.reset(seed=scenario.seed, options={"scenario": scenario})
         self.done, self.steps = False, 0
+        self.first_in_view_step = 0 if self.info["clock_in_view"] else None
         self._t = self.clock.now()
         self._publish(obs)
 
@@ -54,6 +56,8 @@ class SimArm:
             return  # the episode is over; the loop notices at its next check
         obs, _, terminated, truncated, self.info = self.env.step(np.asarray(translation, np.float32))
         self.steps += 1
+        if self.first_in_view_step is None and self.info["clock_in_view"]:
+            self.first_in_view_step = self.steps
         self.done = bool(terminated or truncated)
         self._t += self.period  # this observation is what the next control step sees
         self._publish(obs)

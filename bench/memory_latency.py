@@ -1,0 +1,99 @@
+"""What an audio memory costs at run time, against ``ours@cpu`` without one, measured side by side.
+
+For each spec (``ours@cpu``, ``ours+bearing_latch@cpu``, ``ours+gru@cpu``; random weights, a fitted normaliser)
+this times, in interleaved rounds on one thread pool: the chunk (``predict_chunk``: the encoders, the memory's
+token, the fusion and the head) and the memory's per-step update (one 64 ms frame's features and one state step,
+run at every ``select_action``). A chunk serves 8 steps, so the cost per chunk is the chunk plus 8 updates. The
+table (medians, and the ratio to ``ours@cpu``) is printed and written to docs/results/memory-latency.md with the CPU.
+
+    python bench/memory_latency.py [--rounds 5] [--chunks 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from soundact.benchmark.floors import cpu_label
+from soundact.policy import SoundActPolicy
+from soundact.runtime import PolicyRunner
+from soundact.specs import load_spec
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "memory-latency.md"
+SPECS = {"ours@cpu": "ours", "ours+bearing_latch@cpu": "memory/ours+bearing_latch",
+         "ours+gru@cpu": "memory/ours+gru"}
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def runner_for(path: str) -> PolicyRunner:
+    spec = load_spec(ROOT / "specs" / f"{path}.yaml", "cpu")
+    torch.manual_seed(0)
+    policy = SoundActPolicy(spec)
+    policy.normalizer.fit({"state": torch.randn(64, 4), "action": 0.01 * torch.randn(64, 3)})
+    return PolicyRunner(policy.eval(), audio_rate=48000)
+
+
+def observation(rng: np.random.Generator, size: int) -> dict:
+    return {"image": rng.integers(0, 255, (size, size, 3), dtype=np.uint8),
+            "state": np.array([0.42, 0.0, 0.25, 0.0], np.float32),
+            "audio": (0.05 * rng.standard_normal((2, 2400))).astype(np.float32)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--chunks", type=int, default=20, help="chunks (and 8 updates each) timed per spec and round")
+    a = ap.parse_args()
+    runners = {name: runner_for(path) for name, path in SPECS.items()}
+    rng = np.random.default_rng(0)
+    chunk: dict[str, list[float]] = {n: [] for n in runners}
+    update: dict[str, list[float]] = {n: [] for n in runners}
+    for r in runners.values():  # warm-up: fill the histories and the buffers, one chunk each
+        for _ in range(3):
+            r._push(observation(rng, r.obs_spec.image_size), None)
+        r.predict_chunk()
+    with torch.inference_mode():
+        for _ in range(a.rounds):
+            for name, r in runners.items():
+                for _ in range(a.chunks):
+                    obs = observation(rng, r.obs_spec.image_size)
+                    t0 = time.perf_counter()
+                    r.predict_chunk()
+                    chunk[name].append(time.perf_counter() - t0)
+                    if r.memory is not None:
+                        check = r.check_observation(obs)
+                        r.audio.append(check.audio)
+                        for _ in range(8):
+                            t0 = time.perf_counter()
+                            r._update_memory(check.state)
+                            update[name].append(time.perf_counter() - t0)
+    base = statistics.median(chunk["ours@cpu"])
+    lines = [
+        "# Audio memory: run-time cost against ours@cpu",
+        "",
+        f"`python bench/memory_latency.py --rounds {a.rounds} --chunks {a.chunks}`, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads; CPU: {cpu_label()}. Medians over the "
+        "rounds, the specs taken in turn. A chunk serves 8 control steps, so a memory's cost per chunk is its "
+        "chunk plus 8 per-step updates.",
+        "",
+        "| spec | chunk (ms) | memory update per step (ms) | per chunk incl. 8 updates (ms) | vs ours@cpu |",
+        "|---|---|---|---|---|",
+    ]
+    for name in runners:
+        c = statistics.median(chunk[name])
+        u = statistics.median(update[name]) if update[name] else 0.0
+        total = c + 8 * u
+        lines.append(f"| {name} | {c * 1e3:.2f} | {u * 1e3:.3f} | {total * 1e3:.2f} | {total / base:.3f}x |")
+        print(lines[-1], flush=True)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text("\n".join(lines) + "\n")
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()
