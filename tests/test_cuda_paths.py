@@ -191,7 +191,7 @@ def test_a_matrix_task_evaluates_on_the_device_it_trained_on(monkeypatch, tmp_pa
     evaluate there too, not fall back to the CPU (a paper-size ViT is ~100x slower there)."""
     from types import SimpleNamespace
 
-    from soundact.experiments import ablate
+    from soundact.experiments import tasks as ablate  # the task a worker runs (trains, loads, evaluates)
 
     seen: dict[str, list] = {"train": [], "load": [], "eval": []}
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)

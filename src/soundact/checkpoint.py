@@ -19,6 +19,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from .devices import usable_device
 from .errors import SoundactError
 from .specs import PolicySpec, SpecError, dump_spec, resolve_spec
 
@@ -160,6 +161,7 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu"):
     from .encoders.weights import pretrained_weights_replaced
     from .policy import SoundActPolicy, prepare_for_inference
 
+    device = usable_device(str(device))  # a device this process cannot use: said before anything is built
     spec, tensors, _ = read_policy_file(path)
     with pretrained_weights_replaced():  # the checkpoint holds every weight: its spec's CLIP file is not needed
         policy = SoundActPolicy(spec)
@@ -230,6 +232,11 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
         ok = False
     if not ok:
         raise CheckpointError(f"{where}: step must be an int >= 0, got {step!r}")
+    model = state["model"]
+    if isinstance(model, dict):
+        _check_finite({k: v for k, v in model.items() if isinstance(v, torch.Tensor)}, where)
+    shadow = state.get("ema", {}).get("shadow_params", []) if isinstance(state.get("ema"), dict) else []
+    _check_finite({f"ema.shadow_params.{i}": v for i, v in enumerate(shadow) if isinstance(v, torch.Tensor)}, where)
     return state
 
 

@@ -57,6 +57,10 @@ class ObservationError(SoundactError, ValueError):
     """An observation batch that does not fit the policy's spec."""
 
 
+class PolicyConfigError(SoundactError, ValueError):
+    """A run-time setting of a built policy that does not exist (head weights, ...)."""
+
+
 class SoundActPolicy(nn.Module):
     # what build_component returns for each slot (declared: nn.Module types its attributes as Tensor | Module)
     vision: VisionEncoder | None
@@ -227,7 +231,7 @@ class SoundActPolicy(nn.Module):
         bf16 on a native-bf16 CPU), ``fp32`` or ``int8`` (see ``heads/cpu_weights.py``). A head without packed
         weights is left as it is."""
         if kind not in ("auto", "fp32", "int8"):
-            raise ValueError(f"head weights must be auto, fp32 or int8, got {kind!r}")
+            raise PolicyConfigError(f"head weights must be auto, fp32 or int8, got {kind!r}")
         if hasattr(self.head, "cpu_weights"):
             setattr(self.head, "cpu_weights", kind)  # noqa: B010 - any head class that has the switch
         elif kind != "auto":

@@ -76,8 +76,9 @@ def add_parser(sub) -> None:
     i.add_argument("--audio-dir", help="folder of one WAV per episode (not needed for a dataset soundact exported)")
     i.add_argument("--audio-pattern", default=None,
                    help="file name pattern inside --audio-dir (default episode_{episode_index:06d}.wav)")
-    i.add_argument("--audio-offset", type=float_in(-3600, 3600), default=0.0,
-                   help="seconds of episode time at which each WAV's first sample was recorded (default 0)")
+    i.add_argument("--audio-offset", type=float_in(-3600, 3600), default=None,
+                   help="seconds of episode time at which each WAV's first sample was recorded (default 0; a dataset "
+                        "soundact exported keeps its own per-frame audio index, which an offset replaces)")
     i.add_argument("--image-key", help="the camera feature (default: the first observation.images.* feature)")
     i.add_argument("--state-key", default="observation.state", help="the state feature (default observation.state)")
     i.add_argument("--action-key", default="action", help="the action feature (default action)")

@@ -44,6 +44,8 @@ def chunks_over(arr: Any, extent: int, axis: str):
         if other != ax and arr.shape[other] > arr.chunks[other]:
             raise DatasetError(f"{arr.path}: chunked along axis {other}, which this format never writes")
     size = arr.chunks[ax]
+    if any(int(c) < 1 for c in arr.chunks):
+        raise DatasetError(f"{arr.path}: chunk shape {list(arr.chunks)} has an empty axis (zarr.json is damaged)")
     for k in range(-(-extent // size)):
         lo, hi = k * size, min((k + 1) * size, extent)
         coords = [0] * arr.ndim

@@ -15,19 +15,16 @@ cluster (:mod:`.executors`); either way they write the same files.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..checkpoint import load_policy
-from ..specs import BUILTIN_SPECS, PolicySpec, load_spec
-from ..train.trainer import train, training_device
+from ..specs import BUILTIN_SPECS, load_spec
 from .claims import Counts, verdicts, write_verdicts
-from .evaluate import evaluate
 from .stats import sample_std, wilson
+from .tasks import EvalJob, MatrixTask, TaskResult, run_task, task_is_done  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
@@ -82,84 +79,6 @@ def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = 
             out.append(replace(sample_training_scenario(s, side=side), name=f"{FRESH_SETTING}-fresh/{len(out):02d}-{side}"))
         s += 1
     return out
-
-
-@dataclass(frozen=True)
-class EvalJob:
-    """One evaluation of a task: ``scenarios`` of ``setting``, results in the run folder's ``file``."""
-
-    setting: str
-    file: str
-    scenarios: tuple
-    fresh: bool
-
-
-@dataclass(frozen=True)
-class MatrixTask:
-    """One (spec, seed) of the matrix: everything a worker needs, nothing it must look up (picklable)."""
-
-    spec_name: str
-    seed: int
-    spec: PolicySpec  # resolved, training.seed set
-    data: str
-    run_dir: str
-    jobs: tuple[EvalJob, ...]
-    device: str | None
-    max_steps: int | None
-    eval_kwargs: dict
-    progress: bool
-
-
-@dataclass(frozen=True)
-class TaskResult:
-    spec_name: str
-    seed: int
-    steps: int
-    # outcomes[setting] = [(success, precise, side, fresh), ...] over the task's jobs of that setting
-    outcomes: dict[str, list[tuple[bool, bool, str, bool]]]
-
-
-def _result_is_current(path: Path, job: EvalJob):
-    """The stored result of ``job`` if it is there and from the same episodes, else None."""
-    res = json.loads(path.read_text()) if path.exists() else None
-    if res is None or [e["seed"] for e in res["episodes"]] != [s.seed for s in job.scenarios]:
-        return None  # missing, or from another episode count
-    return res
-
-
-def task_is_done(task: MatrixTask) -> bool:
-    """Whether every output of ``task`` is on disk (then :func:`run_task` only reads them)."""
-    run_dir = Path(task.run_dir)
-    return (run_dir / "done.json").exists() and all(
-        _result_is_current(run_dir / j.file, j) is not None for j in task.jobs)
-
-
-def run_task(task: MatrixTask) -> TaskResult:
-    """Train the task's run unless it is done, evaluate what is missing, and return its outcomes."""
-    run_dir = Path(task.run_dir)
-    done = run_dir / "done.json"
-    # decided here, where the task runs (a worker of its own under ray): its GPU when it has one, as training
-    # does by default, so evaluation runs on the device the run trained on
-    device = str(training_device(task.device, local_rank=0, distributed=False))
-    if not done.exists():
-        result = train(task.spec, task.data, run_dir, device=device, max_steps=task.max_steps,
-                       progress=task.progress)
-        done.write_text(json.dumps({"steps": result.steps, "final_loss": result.final_loss}))
-    steps = int(json.loads(done.read_text())["steps"])
-    policy = None
-    outcomes: dict[str, list[tuple[bool, bool, str, bool]]] = {}
-    for job in task.jobs:
-        res_file = run_dir / job.file
-        res = _result_is_current(res_file, job)
-        if res is None:
-            policy = policy or load_policy(run_dir, device=device)
-            res = evaluate(policy, job.setting, scenarios=list(job.scenarios),
-                           **{**task.eval_kwargs, "device": device}).to_json()
-            res_file.write_text(json.dumps(res, indent=2))
-        side = {s.seed: s.clock_side for s in job.scenarios}
-        outcomes.setdefault(job.setting, []).extend(
-            (bool(e["success"]), bool(e["precise_success"]), side[e["seed"]], job.fresh) for e in res["episodes"])
-    return TaskResult(task.spec_name, task.seed, steps, outcomes)
 
 
 def matrix_tasks(

@@ -2,7 +2,7 @@
 
 A task is one (spec, seed) of the matrix: train the run if its ``done.json`` is missing (resuming an interrupted
 run), then evaluate every setting the matrix pairs the spec with whose result file is missing or stale
-(:func:`soundact.experiments.ablate.run_task`). Tasks share nothing but the files they write under their own run
+(:func:`soundact.experiments.tasks.run_task`). Tasks share nothing but the files they write under their own run
 folder, so any engine that runs functions in parallel can run them; both executors here return the tasks' results
 in the order given and write the same files.
 
@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 from ..errors import SoundactError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .ablate import MatrixTask, TaskResult
+    from .tasks import MatrixTask, TaskResult
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ class ExecutorError(SoundactError, RuntimeError):
 def _run_with_threads(task: MatrixTask, threads: int | None) -> TaskResult:
     import torch
 
-    from .ablate import run_task
+    from .tasks import run_task
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -97,7 +97,7 @@ class RayExecutor:
         return ray
 
     def map(self, tasks: Iterable[MatrixTask]) -> list[TaskResult]:
-        from .ablate import run_task, task_is_done
+        from .tasks import run_task, task_is_done
 
         tasks = list(tasks)
         results: list = [None] * len(tasks)

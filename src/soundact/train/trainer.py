@@ -36,6 +36,7 @@ from ..checkpoint import MODEL_FILE, STATE_FILE, remove_stale_temps, save_policy
 from ..data.identity import dataset_identity
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
+from ..devices import usable_device
 from ..errors import TrainingError
 from ..policy import SoundActPolicy, prepare_for_cpu_training
 from ..precision import choose_precision
@@ -68,35 +69,13 @@ class TrainResult:
     val_loss: float | None = None  # the last validation loss (EMA weights), None without held-out episodes
 
 
+class DivergedError(TrainingError, FloatingPointError):
+    """The training loss became NaN or infinite (still a FloatingPointError, as it was before)."""
+
+
 def training_device(name: str | None, local_rank: int, distributed: bool) -> torch.device:
-    """The device a training process uses: ``name`` as given (``cuda`` with no index under torchrun becomes this
-    process's own GPU, ``cuda:LOCAL_RANK``), or by default its GPU where CUDA is available and the CPU elsewhere.
-    A name this process cannot use is a TrainingError (a ValueError) that says why; the bench checks with it too."""
-    if name is None:
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        dev = torch.device(name)
-    except RuntimeError as exc:
-        raise TrainingError(f"--device {name!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
-    if dev.type != "cuda":
-        return dev
-    if torch.version.cuda is None:
-        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) was built without CUDA; install a "
-                            "CUDA build of torch")
-    if not torch.cuda.is_available():
-        hidden = os.environ.get("CUDA_VISIBLE_DEVICES")
-        raise TrainingError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA device"
-                            + (f" (CUDA_VISIBLE_DEVICES={hidden!r} hides them)" if hidden is not None else
-                               " (no GPU, or no driver that this torch can use)"))
-    count = torch.cuda.device_count()
-    if dev.index is None:
-        # one GPU visible per process (a scheduler's CUDA_VISIBLE_DEVICES): that one, whatever the local rank
-        index = (local_rank if count > 1 else 0) if distributed else torch.cuda.current_device()
-        dev = torch.device("cuda", index)
-    if dev.index is not None and dev.index >= count:
-        raise TrainingError(f"--device {dev}: this process sees {count} CUDA device(s) (cuda:0 .. cuda:{count - 1})"
-                            + (f"; LOCAL_RANK is {local_rank}" if distributed else ""))
-    return dev
+    """The device a training process uses (:func:`soundact.devices.usable_device`); the bench checks with it too."""
+    return usable_device(name, local_rank, distributed)
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -327,6 +306,11 @@ class Trainer:
         self.val_batches = self._val_batches(store, silent) if self.val_episodes else []
 
         self.per_rank_batch = max(1, t.batch_size // self.world)
+        if len(self.dataset) < self.per_rank_batch * self.world:
+            raise TrainingError(
+                f"training.batch_size {t.batch_size} is larger than the {len(self.dataset)} training windows of "
+                f"{store.path} (after {len(self.val_episodes)} held-out episodes): lower --batch-size, or record more"
+            )
         self.steps_per_epoch = max(1, len(self.dataset) // (self.per_rank_batch * self.world))
         self.total_steps = t.epochs * self.steps_per_epoch
         if self.max_steps is not None:
@@ -428,7 +412,9 @@ class Trainer:
         self.steps_done += 1
         self.last_loss = float(loss.detach())
         if not math.isfinite(self.last_loss):
-            raise FloatingPointError(f"loss became {self.last_loss} at step {self.steps_done}; lower training.lr?")
+            raise DivergedError(f"loss became {self.last_loss} at step {self.steps_done}; the run diverged (lower "
+                                "training.lr, or check the data with `soundact data verify`); the last checkpoint "
+                                "is from before it")
         return self.last_loss
 
     @torch.no_grad()

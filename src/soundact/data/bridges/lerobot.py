@@ -53,6 +53,9 @@ CHUNKS_SIZE = 1000  # files per chunk folder
 DATA_FILE_MB = 100
 VIDEO_FILE_MB = 200
 AUDIO_INDEX = "audio_index"
+# the store's own timestamps, per frame: LeRobot's `timestamp` must be k / fps (it looks video frames up by it), so
+# an episode that starts at 0.5 s, or steps off the grid, is carried here
+TIME_COLUMN = "soundact.timestamp"
 AUDIO_PATTERN = "episode_{episode_index:06d}.wav"
 EXPORT_AUDIO_DIR = "audio"
 INFO_COLUMN = "soundact/info"
@@ -251,6 +254,9 @@ class LeRobotDataset:
             values = flat.to_numpy(zero_copy_only=False)
         else:
             values = col.to_numpy(zero_copy_only=False)
+        if values.dtype.kind not in "biuf":
+            raise BridgeError(f"{path}: column {key!r} holds {col.type} values, expected numbers (info.json's "
+                              f"feature says dtype {self.features.get(key, {}).get('dtype')!r})")
         if values.size != rows.num_rows * width:
             raise BridgeError(
                 f"{path}: column {key!r} holds {values.size // max(rows.num_rows, 1)} values per frame, "
@@ -306,7 +312,7 @@ def import_lerobot(
     *,
     audio_dir: str | Path | None = None,
     audio_pattern: str | None = None,
-    audio_offset: float = 0.0,
+    audio_offset: float | None = None,
     image_key: str | None = None,
     state_key: str = DEFAULT_STATE_KEY,
     action_key: str = DEFAULT_ACTION_KEY,
@@ -316,9 +322,11 @@ def import_lerobot(
 
     ``image_key`` defaults to the first ``observation.images.*`` feature (video or image). The audio of episode i is
     ``audio_dir / audio_pattern.format(episode_index=i)`` (``{index}`` works too), a WAV file whose sample 0 is at
-    ``audio_offset`` seconds of the episode's time (0: the first frame); every episode needs one, all at one rate
-    and channel count. A dataset exported by soundact names its own audio in info.json: then ``audio_dir`` may be
-    left out, and the exported ``audio_index`` column is used as is. Raises :class:`BridgeError` naming the file and
+    ``audio_offset`` seconds of the episode's time (default 0: the first frame); every episode needs one, all at one
+    rate and channel count. A dataset exported by soundact names its own audio in info.json (then ``audio_dir`` may
+    be left out) and keeps each frame's ``audio_index`` and the store's own timestamps: both are used as they are,
+    so export -> import gives back every array, unless ``audio_offset`` is given (then the indices are computed
+    from the timestamps, as for any LeRobot dataset). Raises :class:`BridgeError` naming the file and
     field. The store is written beside ``out`` and moved there when complete, so a failure leaves nothing behind
     and, with ``overwrite``, the existing store untouched.
     """
@@ -364,9 +372,11 @@ def import_lerobot(
     if missing:
         shown = "; ".join(f"episode {i}: {p}" for i, p in missing[:5]) + (" ..." if len(missing) > 5 else "")
         raise BridgeError(f"{len(missing)} of {len(audio_files)} episodes have no audio file ({shown})")
-    if not math.isfinite(audio_offset):
+    if audio_offset is not None and not math.isfinite(audio_offset):
         raise BridgeError(f"audio_offset must be a finite number of seconds, got {audio_offset!r}")
-    use_index_column = ours is not None and ours.get("index_column") == AUDIO_INDEX and audio_dir is None
+    use_index_column = ours is not None and ours.get("index_column") == AUDIO_INDEX and audio_offset is None
+    time_column = ours.get("time_column") if ours is not None else None
+    offset_s = 0.0 if audio_offset is None else float(audio_offset)
 
     meta = dict(ds.info.get("soundact_meta") or {}) if isinstance(ds.info.get("soundact_meta"), dict) else {}
     for k in ("image_size", "audio_channels"):  # the store derives these from the arrays
@@ -411,6 +421,8 @@ def import_lerobot(
             # audio index below does not shift by a sample through float32 rounding
             ts = np.where(np.abs(ts - grid) < 1e-4, grid, ts)
             images = ds.images(i, image_key, path, rows, ts)
+            if time_column and time_column in rows.column_names:
+                ts = ds.column(path, rows, time_column, 1)[:, 0].astype(np.float64)  # the store's own timestamps
             if images.shape[1:3] != (h, w):
                 raise BridgeError(
                     f"{where}: feature {image_key!r} frames are {images.shape[1]}x{images.shape[2]} (HxW), "
@@ -421,7 +433,7 @@ def import_lerobot(
                 audio_index = ds.column(path, rows, AUDIO_INDEX, 1)[:, 0].astype(np.int64)
             else:
                 # the first sample at or after each frame's time (what step t has heard ends there)
-                audio_index = np.clip(np.ceil((ts - audio_offset) * rate - 1e-6), 0, n).astype(np.int64)
+                audio_index = np.clip(np.ceil((ts - offset_s) * rate - 1e-6), 0, n).astype(np.int64)
             ep = ds.episodes[i]
             info = _episode_info(ep)
             info.update(lerobot_episode_index=i, tasks=list(ep.get("tasks") or []))
@@ -512,8 +524,8 @@ def export_lerobot(
     if not store.num_episodes:
         raise BridgeError(f"{store.path}: the store has no episodes to export")
     keys = {image_key, state_key, action_key}
-    if len(keys) != 3 or keys & {*INDEX_FEATURES, AUDIO_INDEX}:
-        raise BridgeError(f"feature keys must differ from each other and from {', '.join([*INDEX_FEATURES, AUDIO_INDEX])}: "
+    if len(keys) != 3 or keys & {*INDEX_FEATURES, AUDIO_INDEX, TIME_COLUMN}:
+        raise BridgeError(f"feature keys must differ from each other and from {', '.join([*INDEX_FEATURES, AUDIO_INDEX, TIME_COLUMN])}: "
                           f"got image {image_key!r}, state {state_key!r}, action {action_key!r}")
     if video is None:
         video = _have_av()
@@ -561,6 +573,7 @@ def export_lerobot(
             action_key: {"dtype": "float32", "shape": [store.action_dim], "names": meta.get("action_names")},
             **json.loads(json.dumps(INDEX_FEATURES)),
             AUDIO_INDEX: {"dtype": "int64", "shape": [1], "names": None},
+            TIME_COLUMN: {"dtype": "float64", "shape": [1], "names": None},
         }
         info = {
             "codebase_version": CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": n_ep,
@@ -571,6 +584,7 @@ def export_lerobot(
             "audio": {
                 "path": f"{EXPORT_AUDIO_DIR}/{AUDIO_PATTERN}", "format": "wav", "sample_format": audio_format,
                 "sample_rate": store.audio_rate, "channels": store.audio_channels, "index_column": AUDIO_INDEX,
+                "time_column": TIME_COLUMN,
                 "mic_layout": meta.get("mic_layout"),
                 "note": "soundact: one WAV per episode; audio_index[t] is the first sample (in the episode's WAV) "
                         "after the audio that frame t has heard. LeRobot ignores this entry and the WAV files.",
@@ -580,7 +594,7 @@ def export_lerobot(
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         named = {image_key: "image", state_key: "state", action_key: "action", "timestamp": "timestamp",
                  "frame_index": "frame_index", "episode_index": "episode_index", "index": "index",
-                 "task_index": "task_index", AUDIO_INDEX: AUDIO_INDEX}
+                 "task_index": "task_index", AUDIO_INDEX: AUDIO_INDEX, TIME_COLUMN: TIME_COLUMN}
         (tmp / "meta" / "stats.json").write_text(json.dumps(
             {key: stats[name].result(image=name == "image") for key, name in named.items()}, indent=4))
     return out
@@ -590,7 +604,7 @@ def _write_episodes(store, root, image_key, state_key, action_key, video, codec,
     """Data parquet files, mp4 files and WAVs of every episode; returns (episode rows, stats, (codec, pix_fmt))."""
     pa, pq = pa_pq
     stats = {k: _Stats() for k in ("image", "state", "action", "timestamp", "frame_index", "episode_index", "index",
-                                   "task_index", AUDIO_INDEX)}
+                                   "task_index", AUDIO_INDEX, TIME_COLUMN)}
     rows: list[dict] = []
     data_at, data_writer, data_bytes = (0, 0), None, 0
     video_at, video_writer = (0, 0), None
@@ -619,6 +633,7 @@ def _write_episodes(store, root, image_key, state_key, action_key, video, codec,
             per_frame = {
                 "timestamp": timestamp, "frame_index": frame_index, "episode_index": np.full(t, e, np.int64),
                 "index": offset + frame_index, "task_index": np.zeros(t, np.int64), AUDIO_INDEX: ep.audio_index,
+                TIME_COLUMN: np.asarray(ep.timestamp, np.float64),
             }
             for k, v in per_frame.items():
                 columns[k] = pa.array(v)
