@@ -13,7 +13,7 @@ from helpers import synthetic_store, tiny_spec
 from soundact import SoundactError
 from soundact.checkpoint import CheckpointError, load_policy, load_train_state, save_policy, save_train_state
 from soundact.cli import main
-from soundact.errors import DatasetError, TrainingError
+from soundact.errors import TrainingError
 from soundact.specs import dump_spec
 
 
