@@ -13,6 +13,7 @@ memory sees the same numbers in both. Torch throughout: batched FFTs on whatever
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -26,14 +27,11 @@ def spatial_features(frames: torch.Tensor, rate: int, band_hz: tuple[float, floa
     """``frames`` [..., 2, N] (left, right) -> features [..., 4] (see the module docstring)."""
     frames = frames.float()
     n = frames.shape[-1]
-    window = torch.hann_window(n, periodic=False, device=frames.device)
+    window, band, norm, n_band = _frame_constants(n, int(rate), (float(band_hz[0]), float(band_hz[1])),
+                                                  str(frames.device))
     spec = torch.fft.rfft(frames * window, n=2 * n)  # zero-padded: GCC without circular wrap
-    freqs = torch.fft.rfftfreq(2 * n, 1.0 / rate).to(frames.device)
-    band = (freqs >= band_hz[0]) & (freqs <= band_hz[1])
-    n_band = max(int(band.sum()), 1)
     spec = spec * band
     power = spec.real.square() + spec.imag.square()  # [..., 2, F]
-    norm = float((window.square().sum() * n).item()) / 2.0  # full-scale sine in the band reads about 0 dB
     p_left, p_right = power[..., 0, :].sum(-1) / norm, power[..., 1, :].sum(-1) / norm
     level_db = 10 * torch.log10((p_left + p_right) / 2 + _EPS)
     ild_db = 10 * torch.log10((p_left + _EPS) / (p_right + _EPS))
@@ -51,6 +49,17 @@ def spatial_features(frames: torch.Tensor, rate: int, band_hz: tuple[float, floa
         lag.masked_fill(silent, 0.0),
         peak.clamp(0.0, 1.0).masked_fill(silent, 0.0),
     ], dim=-1)
+
+
+@functools.lru_cache(maxsize=16)
+def _frame_constants(n: int, rate: int, band_hz: tuple[float, float], device: str):
+    """The window, the band's mask and the level's normalisation for frames of ``n`` samples: made once, since the
+    runner computes one frame's features at every control step."""
+    window = torch.hann_window(n, periodic=False, device=device)
+    freqs = torch.fft.rfftfreq(2 * n, 1.0 / rate, device=device)
+    band = (freqs >= band_hz[0]) & (freqs <= band_hz[1])
+    norm = float((window.square().sum() * n).item()) / 2.0  # a full-scale sine in the band reads about 0 dB
+    return window, band, norm, max(int(band.sum()), 1)
 
 
 def frame_samples(frame_s: float, rate: int) -> int:

@@ -72,6 +72,7 @@ class StereoRingBuffer:
             )
         self._buf = np.zeros((self.channels, self.capacity), dtype=np.float32)
         self._filled = 0
+        self._tail_resampler: torch.nn.Module | None = None
 
     def reset(self) -> None:
         self._buf[:] = 0.0
@@ -161,7 +162,9 @@ class StereoRingBuffer:
         need = min(self.capacity, int(np.ceil(samples * ratio)) + 2 * RESAMPLE_CONTEXT)
         x = torch.from_numpy(self._buf[:, -need:].copy())
         if self.input_rate != self.output_rate:
-            x = torchaudio.functional.resample(x, self.input_rate, self.output_rate)
+            if self._tail_resampler is None:  # its sinc kernel made once, not at every step
+                self._tail_resampler = torchaudio.transforms.Resample(self.input_rate, self.output_rate)
+            x = self._tail_resampler(x)
         if x.shape[-1] < samples:
             x = torch.nn.functional.pad(x, (samples - x.shape[-1], 0))
         return x[..., -samples:]
