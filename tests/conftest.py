@@ -8,6 +8,12 @@ import os
 # resume checks hold on one CPU, not across CUDA's nondeterministic kernels (SOUNDACT_TEST_CUDA=1 keeps GPUs visible)
 if os.environ.get("SOUNDACT_TEST_CUDA") != "1":
     os.environ["CUDA_VISIBLE_DEVICES"] = ""
+# a fresh inductor cache per test session: kernels compiled in a run with other instruction-set caps (the AVX2
+# stand-in's ATEN_CPU_CAPABILITY / ONEDNN_MAX_CPU_ISA) were taken from the cache and gave other numbers
+if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="soundact-tests-inductor-")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402

@@ -17,6 +17,16 @@ AVX512_BF16 = {"avx2": True, "avx512": True, "avx512_bf16": True}
 AVX2_ONLY = {"avx2": True, "avx512": False, "avx512_bf16": False, "amx_tile": False, "amx_bf16": False}
 
 
+@pytest.fixture(autouse=True)
+def _no_instruction_set_caps(monkeypatch):
+    """These tests fake the CPU's flags; a cap set in the environment (the AVX2 stand-in runs the suite under
+    ONEDNN_MAX_CPU_ISA=AVX2) would overrule them. Tests of the caps set their own."""
+    from soundact.benchmark.floors import ISA_CAP_VARIABLES
+
+    for name in (*ISA_CAP_VARIABLES, "DNNL_MAX_CPU_ISA"):
+        monkeypatch.delenv(name, raising=False)
+
+
 @pytest.mark.parametrize("features, expected", [(AMX, "bf16"), (AVX512_BF16, "bf16"), (AVX2_ONLY, "fp32"), ({}, "fp32")])
 def test_auto_follows_the_cpu_capability(features, expected):
     choice = prec.choose_precision("auto", "cpu", features=features)

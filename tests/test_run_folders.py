@@ -230,3 +230,17 @@ def test_a_run_from_before_the_run_record_resumes_and_gets_one(dataset, tmp_path
     train(tiny_spec("audio_only"), dataset, run, max_steps=1, progress=False)
     record = json.loads((run / "run.json").read_text())
     assert record["format"] == "soundact-run/1" and record["total_steps"] == 1 and record["data"]["episodes"] == 3
+
+
+def test_a_downloaded_checkpoint_beside_the_user_s_spec_is_not_a_run_folder(dataset, tmp_path):
+    from soundact.checkpoint import save_policy
+    from soundact.policy import SoundActPolicy
+
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    save_policy(folder / "model.safetensors", SoundActPolicy(tiny_spec("audio_only")))
+    (folder / "spec.yaml").write_text("my notes")
+    for overwrite in (False, True):
+        with pytest.raises(TrainingError, match=r"not a soundact run folder .*spec.yaml"):
+            train(tiny_spec("audio_only"), dataset, folder, max_steps=1, progress=False, overwrite=overwrite)
+    assert (folder / "spec.yaml").read_text() == "my notes"

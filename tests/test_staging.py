@@ -69,3 +69,28 @@ def test_a_live_process_s_staging_folder_is_left_alone(tmp_path):
     live.mkdir()
     recover(out)
     assert live.is_dir()
+
+
+def test_a_leftover_of_an_earlier_process_with_this_pid_is_not_mistaken_for_ours(tmp_path):
+    """In a container every run can have the same pid: a dead run's aside copy under this pid is still restored."""
+    import os
+
+    out = tmp_path / "out"
+    aside = tmp_path / f".out.replaced-{os.getpid()}-0badc0de"
+    aside.mkdir()
+    (aside / "mine.txt").write_text("the user's")
+    recover(out)
+    assert (out / "mine.txt").read_text() == "the user's" and not aside.exists()
+
+
+def test_a_symlinked_target_is_replaced_where_it_points(tmp_path):
+    real = tmp_path / "disk" / "store"
+    real.mkdir(parents=True)
+    (real / "old.txt").write_text("old")
+    link = tmp_path / "store"
+    link.symlink_to(real)
+    with staged_folder(link) as tmp:
+        tmp.mkdir()
+        (tmp / "new.txt").write_text("new")
+    assert link.is_symlink() and sorted(p.name for p in link.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in (tmp_path / "disk").iterdir()) == ["store"]

@@ -152,7 +152,7 @@ def _check_normaliser_ranges(tensors: dict[str, torch.Tensor], where: str) -> No
             )
         if bool((lo > hi).any()):
             d = int(torch.nonzero(lo > hi)[0, 0])
-            raise CheckpointError(f"{where}: normaliser range {name[:-4]!r} is inverted in dimension {d} "
+            raise CheckpointError(f"{where}: normaliser range {name[len('normalizer.'):-len('_min')]!r} is inverted in dimension {d} "
                                   f"(min {float(lo[d]):.6g} > max {float(hi[d]):.6g})")
 
 

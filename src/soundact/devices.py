@@ -26,10 +26,8 @@ def usable_device(name: str | None, local_rank: int = 0, distributed: bool = Fal
         dev = torch.device(name)
     except (RuntimeError, TypeError) as exc:
         raise DeviceError(f"--device {name!r} is not a device name (expected cpu, cuda or cuda:N)") from exc
-    if dev.type not in ("cpu", "cuda"):
-        raise DeviceError(f"--device {name!r}: soundact runs on cpu or cuda, not {dev.type}")
     if dev.type != "cuda":
-        return dev
+        return dev  # cpu, or another backend torch names (mps, ...): torch says at first use if it is missing
     if torch.version.cuda is None:
         raise DeviceError(f"--device {name}: this torch ({torch.__version__}) was built without CUDA; install a "
                           "CUDA build of torch")

@@ -92,7 +92,7 @@ class SoundActPolicy(nn.Module):
         if spec.memory is not None:
             memory = build_component(
                 "memory", spec.memory, "memory", width=width, sample_rate=obs.audio_rate, state_dim=obs.state_dim,
-                audio_channels=obs.audio_channels, control_rate=obs.control_rate,
+                audio_channels=obs.audio_channels, control_rate=obs.control_rate, audio_seconds=obs.audio_seconds,
             )
             if memory.n_tokens:  # `none` adds nothing: the policy is the one without a memory
                 if self.audio is None:
@@ -195,7 +195,9 @@ class SoundActPolicy(nn.Module):
                 f"observation 'history': expected [batch, {h}, features] with 'history_state' [batch, {h}, state] and "
                 f"'history_mask' [batch, {h}]; got {list(feats.shape)}"
             )
-        return memory.scan(feats.float(), poses.float(), mask.bool())
+        # in fp32 under a bf16 autocast too: the runner steps the state in fp32, and hundreds of bf16 steps drift
+        with torch.autocast(feats.device.type, enabled=False):
+            return memory.scan(feats.float(), poses.float(), mask.bool())
 
     # -- training and inference ------------------------------------------------------------------------
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import secrets
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,24 +32,38 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _leftovers(out: Path, kind: str) -> list[tuple[Path, int]]:
-    """Hidden siblings of ``out`` that a killed process left (``kind`` is ``_PARTIAL`` or ``_REPLACED``)."""
+def _sibling(out: Path, kind: str) -> Path:
+    """A hidden sibling of ``out`` of this process: its pid (to tell a live writer's from a dead one's) and a random
+    token (a container's processes often reuse one pid, so the pid alone could name a dead run's leftover)."""
+    return out.parent / f".{out.name}{kind}{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _leftovers(out: Path, kind: str) -> list[Path]:
+    """Hidden siblings of ``out`` that a killed process left (``kind`` is ``_PARTIAL`` or ``_REPLACED``): those of
+    a process that is gone, or of an earlier process with this one's pid (this process makes its own only after)."""
     found = []
     for p in out.parent.glob(f".{out.name}{kind}*"):
-        tail = p.name[len(f".{out.name}{kind}"):]
-        if tail.isdigit() and int(tail) != os.getpid() and not _pid_alive(int(tail)):
-            found.append((p, int(tail)))
+        pid = p.name[len(f".{out.name}{kind}"):].split("-", 1)[0]
+        if pid.isdigit() and (int(pid) == os.getpid() or not _pid_alive(int(pid))):
+            found.append(p)
     return found
+
+
+def _remove(p: Path) -> None:
+    if p.is_symlink() or not p.is_dir():
+        p.unlink(missing_ok=True)
+    else:
+        shutil.rmtree(p, ignore_errors=True)
 
 
 def recover(out: Path) -> None:
     """Tidy what a process killed while staging ``out`` left beside it: half-written folders are removed; an old
     folder moved aside by a swap that never finished is put back where ``out`` was (it is the user's data)."""
-    for p, _ in _leftovers(out, _PARTIAL):
-        shutil.rmtree(p, ignore_errors=True)
-    for p, _ in _leftovers(out, _REPLACED):
-        if out.exists():
-            shutil.rmtree(p, ignore_errors=True)
+    for p in _leftovers(out, _PARTIAL):
+        _remove(p)
+    for p in _leftovers(out, _REPLACED):
+        if out.exists() or out.is_symlink():
+            _remove(p)
         else:
             p.rename(out)
             log.warning("%s: restored from %s, moved aside by a replacement that was killed before it finished", out, p)
@@ -56,7 +71,7 @@ def recover(out: Path) -> None:
 
 def swap_in(new: Path, out: Path) -> None:
     """Move the complete folder ``new`` to ``out``, replacing whatever ``out`` was only once ``new`` is there."""
-    old = out.parent / f".{out.name}{_REPLACED}{os.getpid()}"
+    old = _sibling(out, _REPLACED)
     moved = False
     if out.exists() or out.is_symlink():
         out.rename(old)
@@ -68,10 +83,7 @@ def swap_in(new: Path, out: Path) -> None:
             old.rename(out)
         raise
     if moved:
-        if old.is_dir() and not old.is_symlink():
-            shutil.rmtree(old)
-        else:
-            old.unlink()
+        _remove(old)
 
 
 @contextlib.contextmanager
@@ -79,9 +91,10 @@ def staged_folder(out: str | Path) -> Iterator[Path]:
     """A fresh hidden sibling of ``out`` to write into. When the block ends without an error it replaces ``out``
     (:func:`swap_in`); on any error (or Ctrl-C) it is removed and ``out`` is left as it was."""
     out = Path(out)
+    if out.is_symlink():  # write beside the folder the link points to, so the link stays right
+        out = out.resolve()
     recover(out)
-    tmp = out.parent / f".{out.name}{_PARTIAL}{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp = _sibling(out, _PARTIAL)
     try:
         yield tmp
     except BaseException:

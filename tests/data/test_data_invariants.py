@@ -155,3 +155,17 @@ def test_data_verify_on_the_command_line(clean, copy, capsys):
     assert main(["data", "verify", str(copy)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "timestamp goes from" in err and "Traceback" not in err
+
+
+def test_short_episodes_with_a_dropped_frame_and_zero_poses_are_not_refused(tmp_path):
+    """Legitimate recordings the rules must let through: a 3-step episode whose frame was dropped (one step of
+    0.1 s), and a robot that stood at the zero pose for a whole (fully written) episode."""
+    store = EpisodeStore.create(tmp_path / "ok.zarr", {"control_rate": 20.0, "audio_rate": 16000})
+    rng = np.random.default_rng(0)
+    for ts, state in ((np.array([0.0, 0.05, 0.15]), rng.standard_normal((3, 4))), (np.arange(12) / 20.0, np.zeros((12, 4)))):
+        t = len(ts)
+        store.append_episode(image=np.zeros((t, 8, 8, 3), np.uint8), state=state.astype(np.float32),
+                             action=np.zeros((t, 3), np.float32), timestamp=ts,
+                             audio=(0.1 * rng.standard_normal((2, 800 * t + 1600))).astype(np.float32),
+                             audio_index=np.round(ts * 16000).astype(np.int64) + 800)
+    EpisodeStore.open(tmp_path / "ok.zarr").verify()

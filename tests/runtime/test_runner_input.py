@@ -166,7 +166,7 @@ def test_an_action_far_outside_the_trained_range_is_refused(make_policy, make_ob
     runner = runner_cls(_shifted_head(policy, 1.0 + 2 * ACTION_MARGIN + 0.2))  # 10 % of the range past the band
     try:
         with pytest.raises(UnsafeActionError, match=r"step 0 predicts action\[0\] = .*outside \[.*\] \(the trained "
-                                                    r"range widened by 25% each side\); 16 of 16 steps"):
+                                                    r"range widened by 25% each side\); 8 of the 8 steps to run"):
             runner.select_action(make_obs(0))
         assert not runner._actions
     finally:
@@ -185,3 +185,20 @@ def test_the_real_sampler_stays_inside_the_band(make_policy, make_obs):
     for step in range(3):
         a = runner.select_action(make_obs(step))
         assert ((a >= lo) & (a <= hi)).all()
+
+
+def test_only_the_steps_that_will_run_are_judged(make_policy, make_obs):
+    """The far end of a chunk (past n_action_steps) never runs: an outlier there is no reason to stop the arm."""
+    policy = make_policy()
+
+    def predict(batch, generator=None):
+        x = torch.zeros(batch["state"].shape[0], policy.spec.action.horizon, policy.spec.action.dim)
+        x[:, -1] = 5.0  # the last of 16 steps, far out of the band; the first 8 are at the range's centre
+        return policy.normalizer.unnormalize("action", x)
+
+    policy.predict_action_chunk = predict
+    runner = PolicyRunner(policy, n_action_steps=8)
+    for step in range(8):
+        assert np.isfinite(runner.select_action(make_obs(step))).all()
+    with pytest.raises(UnsafeActionError, match=r"step 15 predicts"):
+        PolicyRunner(policy, n_action_steps=16).select_action(make_obs(0))

@@ -11,9 +11,11 @@ The rules, in the order they are checked:
 3. audio (``decode``): finite, at a float scale (peak at most :data:`AUDIO_PEAK_LIMIT`), and, unless the caller
    says a silent stream is fine, not all zeros in any episode.
 4. per episode: timestamps finite and strictly increasing, spaced about ``1 / control_rate`` apart (median within
-   :data:`RATE_TOLERANCE`); ``audio_index`` inside the episode's own audio and non-decreasing, advancing about
-   ``audio_rate / control_rate`` samples a step; states and actions finite and within :data:`VALUE_LIMIT`, and a
-   state that is not exactly zero throughout (what a lost chunk reads as).
+   :data:`RATE_TOLERANCE`; episodes of :data:`MIN_RATE_STEPS` steps or more); ``audio_index`` inside the episode's
+   own audio and non-decreasing, advancing about ``audio_rate / control_rate`` samples a step; states and actions
+   finite and within :data:`VALUE_LIMIT`; and, in a store from before every chunk was written, a state that is not
+   exactly zero throughout (what a lost chunk reads as there; where every chunk is written, a lost one is caught
+   as missing).
 
 Shifted episode boundaries show as timestamps that jump back; a changed rate as steps of the wrong length; a
 byte-order flip as values out of range. Swapped chunks of the state or action arrays, and edits to images or
@@ -35,6 +37,7 @@ if TYPE_CHECKING:
 VALUE_LIMIT = 1e6  # |state|, |action|: metres, radians, gripper widths; a million of any unit is damage
 AUDIO_PEAK_LIMIT = 100.0  # float audio is at full scale 1; int16 samples stored unscaled read up to 32767
 RATE_TOLERANCE = 0.25  # the median step may differ by this fraction from what the rates say (jitter, drift)
+MIN_RATE_STEPS = 10  # shorter episodes are not judged on their rate: one dropped frame moves a short median
 CONTROL_RATE_RANGE = (0.0, 1000.0)
 AUDIO_RATE_RANGE = (1000, 768000)
 
@@ -161,12 +164,16 @@ def _check_steps(store: EpisodeStore, error: type[Exception]) -> None:
         if len(idx) > 1 and (np.diff(idx) < 0).any():
             k = int(np.flatnonzero(np.diff(idx) < 0)[0])
             raise error(f"{where}: data/audio_index decreases from {int(idx[k])} at step {k} to {int(idx[k + 1])}")
-        if len(t) > 2:
+        if len(t) >= MIN_RATE_STEPS:
             _check_rate(where, "data/timestamp", "s", float(np.median(np.diff(t))), step_s,
                         f"1 / meta['control_rate'] = {step_s:.4g}", error)
-            _check_rate(where, "data/audio_index", "samples", float(np.median(np.diff(idx))), per_step,
-                        f"meta['audio_rate'] / meta['control_rate'] = {per_step:.6g}", error)
-        if not values["state"][s0:s1].any():
+            # steps whose index is clipped to the episode's audio (a recording shorter than the episode) say
+            # nothing about the rate
+            inner = np.diff(idx)[(idx[:-1] > a0) & (idx[1:] < a1)]
+            if len(inner) >= MIN_RATE_STEPS - 1:
+                _check_rate(where, "data/audio_index", "samples", float(np.median(inner)), per_step,
+                            f"meta['audio_rate'] / meta['control_rate'] = {per_step:.6g}", error)
+        if not store.every_chunk_written and not values["state"][s0:s1].any():
             raise error(
                 f"{where}: data/state is exactly 0 throughout, what a lost chunk reads as; restore the dataset's "
                 "chunks (and its every_chunk_written attribute) or re-record the episode"

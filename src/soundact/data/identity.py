@@ -20,7 +20,9 @@ from .store import EpisodeStore
 
 def dataset_identity(store: EpisodeStore) -> dict[str, Any]:
     h = hashlib.sha256()
-    h.update(json.dumps(store.meta, sort_keys=True).encode())
+    # provenance (where an import came from) is not content: the same data imported from another folder is the same
+    meta = {k: v for k, v in store.meta.items() if k != "imported_from"}
+    h.update(json.dumps(meta, sort_keys=True).encode())
     h.update(repr((store.image_shape, store.state_dim, store.action_dim, store.audio_channels)).encode())
     for ends in (store.episode_ends, store.audio_episode_ends):
         h.update(np.ascontiguousarray(ends, dtype="<i8").tobytes())

@@ -159,26 +159,26 @@ class ObservationWindows(Dataset):
         self.in_memory = bool(in_memory)
         self._frames = st.read_steps("image", 0, n) if self.in_memory else None
         self._audio_cache: dict[int, torch.Tensor] = {}
-        self._memory: Any = None  # an AudioMemory (soundact.memory.base), attached by the trainer
+        self._history_steps = 0  # with an audio memory attached: the steps of history each item carries
         self._features: dict[int, torch.Tensor] = {}
 
-    def attach_memory(self, memory) -> None:
-        """Give each item the history an audio memory is unrolled over (see the module docstring). The features
-        are computed once per episode, on the whole episode's audio at the policy's rate."""
-        self._memory = memory
-        self._features = {}
+    def attach_memory(self, memory: Any) -> None:
+        """Give each item the history an audio memory (:class:`soundact.memory.base.AudioMemory`) is unrolled
+        over (see the module docstring). The features of every selected episode are computed here, once, on the
+        whole episode's audio at the policy's rate: small (4 numbers a step), and then DataLoader workers neither
+        recompute them each epoch nor carry the memory's module."""
+        with torch.no_grad():
+            self._features = {e: self._compute_features(memory, e) for e in dict.fromkeys(self.episodes)}
+        self._history_steps = int(memory.history_steps)
+
+    def _compute_features(self, memory: Any, e: int) -> torch.Tensor:
+        s0, T = int(self._ep_start[e]), int(self._ep_len[e])
+        ends = torch.tensor([self._resampler.end_index(int(self._audio_index[s0 + t]) - int(self._audio_start[e]))
+                             for t in range(T)])
+        return memory.episode_features(self._whole_audio(e), ends).float().cpu()
 
     def _episode_features(self, e: int) -> torch.Tensor:
-        feats = self._features.get(e)
-        if feats is None:
-            memory = self._memory
-            s0, T = int(self._ep_start[e]), int(self._ep_len[e])
-            whole = self._whole_audio(e)
-            ends = torch.tensor([self._resampler.end_index(int(self._audio_index[s0 + t]) - int(self._audio_start[e]))
-                                 for t in range(T)])
-            with torch.no_grad():
-                feats = self._features[e] = memory.episode_features(whole, ends).float()
-        return feats
+        return self._features[e]
 
     def _check_compatible(self) -> None:
         st, obs, act = self.store, self.obs, self.act
@@ -256,12 +256,12 @@ class ObservationWindows(Dataset):
             "episode": torch.tensor(e),
             "step": torch.tensor(t),
         }
-        if self._memory is not None:
+        if self._history_steps:
             item.update(self._history(e, t))
         return item
 
     def _history(self, e: int, t: int) -> dict[str, torch.Tensor]:
-        h = self._memory.history_steps
+        h = self._history_steps
         s0 = int(self._ep_start[e])
         steps = np.arange(t - h + 1, t + 1)
         valid = steps >= 0

@@ -10,7 +10,8 @@ reset it per episode without knowing what it holds. Two ways through it, which m
 - :meth:`scan` over a window's history of steps (training: each window carries its last ``history_steps`` steps of
   features, from the episode's start where it is shorter; gradients flow through the whole unroll, i.e.
   back-propagation through ``history_steps`` steps).
-Built as ``cls(params, width=..., sample_rate=..., state_dim=..., audio_channels=..., control_rate=...)``.
+Built as ``cls(params, width=..., sample_rate=..., state_dim=..., audio_channels=..., control_rate=...,
+audio_seconds=...)``.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ class AudioMemory(nn.Module):
     summary_dim: int
 
     def __init__(self, params: MemoryParams, *, width: int, sample_rate: int, state_dim: int, audio_channels: int,
-                 control_rate: float):
+                 control_rate: float, audio_seconds: float | None = None):
         super().__init__()
         if audio_channels < 2:
             raise ValueError(f"an audio memory needs stereo audio (observation.audio_channels >= 2), got {audio_channels}: "
@@ -43,6 +44,9 @@ class AudioMemory(nn.Module):
         if hi > sample_rate / 2:
             raise ValueError(f"band_hz {params.band_hz} reaches past the Nyquist frequency of the policy's audio "
                              f"({sample_rate / 2:g} Hz)")
+        if audio_seconds is not None and params.frame_s > audio_seconds - 0.05:
+            raise ValueError(f"frame_s {params.frame_s} s does not fit in the policy's {audio_seconds} s audio window "
+                             "with the resampler's context (0.05 s): the runner takes each frame from that window")
         self.params = params
         self.width, self.sample_rate, self.control_rate = width, int(sample_rate), float(control_rate)
         self.frame = frame_samples(params.frame_s, self.sample_rate)

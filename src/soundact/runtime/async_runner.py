@@ -134,7 +134,7 @@ class AsyncPolicyRunner(PolicyRunner):
             self._discarded += 1
             return
         rec.used_from_step, rec.dropped_steps = step, m
-        self._actions = deque(rest)
+        self._actions = deque(self.check_bounds(rest, rec.index, m))
 
     def predict_chunk(self) -> np.ndarray:
         """A chunk for the current history, predicted in the worker thread (waits for it)."""

@@ -260,18 +260,25 @@ class PolicyRunner:
                 f"chunk {index}: the policy predicted NaN/Inf actions at steps {np.flatnonzero(bad).tolist()} of "
                 f"{a.horizon}; nothing was sent to the arm (check the checkpoint's weights and normaliser)"
             )
-        if self.action_bounds is not None:
-            lo, hi = self.action_bounds
-            out = (chunk < lo) | (chunk > hi)
-            if out.any():
-                step, d = (int(i) for i in np.argwhere(out)[0])
-                raise UnsafeActionError(
-                    f"chunk {index}: step {step} predicts action[{d}] = {chunk[step, d]:.4g}, outside "
-                    f"[{lo[d]:.4g}, {hi[d]:.4g}] (the trained range widened by {ACTION_MARGIN:.0%} each side); "
-                    f"{int(out.any(axis=1).sum())} of {a.horizon} steps are out of range, nothing was sent to the "
-                    "arm (check the checkpoint's normaliser and the data it was trained on)"
-                )
         return chunk
+
+    def check_bounds(self, actions: np.ndarray, index: int, first_step: int = 0) -> np.ndarray:
+        """Refuse (:class:`UnsafeActionError`) any of ``actions`` (the steps of chunk ``index`` about to be queued,
+        from its step ``first_step``) outside the trained range widened by :data:`ACTION_MARGIN`. Only the steps
+        that will run are judged: a chunk's far end, which is never executed, may extrapolate."""
+        if self.action_bounds is None:
+            return actions
+        lo, hi = self.action_bounds
+        out = (actions < lo) | (actions > hi)
+        if out.any():
+            step, d = (int(i) for i in np.argwhere(out)[0])
+            raise UnsafeActionError(
+                f"chunk {index}: step {first_step + step} predicts action[{d}] = {actions[step, d]:.4g}, outside "
+                f"[{lo[d]:.4g}, {hi[d]:.4g}] (the trained range widened by {ACTION_MARGIN:.0%} each side); "
+                f"{int(out.any(axis=1).sum())} of the {len(actions)} steps to run are out of range, nothing was sent "
+                "to the arm (check the checkpoint's normaliser and the data it was trained on)"
+            )
+        return actions
 
     def predict_chunk(self) -> np.ndarray:
         """A chunk for the current observation history, in this thread (its latency is recorded)."""
@@ -292,7 +299,7 @@ class PolicyRunner:
             if self.steps > 1:  # the loop waited for this chunk mid-episode
                 self._stalls += 1
                 self._stall_wait += time.perf_counter() - t0
-            self._actions.extend(chunk[: self.n_action_steps])
+            self._actions.extend(self.check_bounds(chunk[: self.n_action_steps], self.records[-1].index))
         return self._actions.popleft()
 
     # -- stats -----------------------------------------------------------------------------------------

@@ -2,10 +2,10 @@
 
 Rules:
 - A run folder is marked by ``run.json``, written before anything else of a fresh run. A folder is a run's if it
-  holds ``run.json``, or a checkpoint (``train_state.pt`` / ``model.safetensors``, from runs made before the
-  marker). Any other folder that already holds one of the names a run writes (``spec.yaml``, ``metrics.csv``,
-  ...) is not trained into, with or without ``--overwrite``: those are the user's files, such as the very spec
-  being trained (``soundact train spec.yaml --out .``).
+  holds ``run.json``, or a ``train_state.pt`` (runs made before the marker). Any other folder that already holds
+  one of the names a run writes (``spec.yaml``, ``metrics.csv``, ...) is not trained into, with or without
+  ``--overwrite``: those are the user's files, such as the very spec being trained (``soundact train spec.yaml
+  --out .``), or a downloaded ``model.safetensors``.
 - A resume continues exactly what a straight run would have done, or is refused with what differs: the spec,
   the dataset (its identity is recorded in ``run.json``) and the step budget (the cosine schedule is laid over
   it: a new budget would bend the learning rate mid-run).
@@ -32,7 +32,9 @@ RUN_FILES = (RUN_FILE, SPEC_FILE, METRICS_FILE, PLOT_FILE, TENSORBOARD_DIR, STAT
 
 
 def is_run_folder(run_dir: Path) -> bool:
-    return any((run_dir / name).exists() for name in (RUN_FILE, STATE_FILE, MODEL_FILE))
+    """A run's folder: it holds the marker, or a training state (a run made before the marker). A bare
+    ``model.safetensors`` does not make one: a downloaded checkpoint beside the user's own files is theirs."""
+    return any((run_dir / name).exists() for name in (RUN_FILE, STATE_FILE))
 
 
 def check_run_dir(
@@ -82,7 +84,7 @@ def clear_run_dir(run_dir: str | Path) -> None:
 
     for name in RUN_FILES:
         path = Path(run_dir) / name
-        if path.is_dir():
+        if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path)
         else:
             path.unlink(missing_ok=True)
@@ -117,7 +119,8 @@ def check_resume_plan(run_dir: Path, plan: dict[str, Any]) -> bool:
     if saved.get("total_steps") != plan["total_steps"]:
         raise TrainingError(
             f"run folder {str(run_dir)!r} was started for {saved.get('total_steps')} steps and this run asks for "
-            f"{plan['total_steps']} (--max-steps, or training.epochs x steps per epoch); the learning-rate schedule "
+            f"{plan['total_steps']} (--max-steps, or training.epochs x steps per epoch, which depends on the number of "
+            "processes under torchrun too); the learning-rate schedule "
             "is laid over the budget, so resuming with another would change the run mid-way. Keep the budget it "
             "started with, or train into a new --out"
         )

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...staging import recover
 from ..store import EpisodeStore
 from . import BridgeError, staged_folder
 
@@ -88,6 +89,7 @@ def export_diffusion_policy(
                         "sample now and then", store.audio_rate, store.control_rate, samples_per_step)
     if isinstance(samples_per_step, bool) or not isinstance(samples_per_step, int) or samples_per_step < 1:
         raise BridgeError(f"samples_per_step must be a positive int, got {samples_per_step!r}")
+    recover(out)  # a replacement killed half-way put back first, so the checks below see what the user has
     if out.exists() and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
     if out.exists() and not ((out / ".zgroup").is_file() and (out / "meta" / "episode_ends").exists()):

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from ...staging import recover
 from ..store import EpisodeStore
 from . import BridgeError, staged_folder
 from .wav import SAMPLE_FORMATS, read_wav, write_wav
@@ -394,6 +395,7 @@ def import_lerobot(
         "action_key": action_key, "audio": audio_template, "audio_offset_s": audio_offset,
     }
 
+    recover(out)  # a replacement killed half-way put back first, so the checks below see what the user has
     if out.exists() and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
     if out.exists() and not (out / "zarr.json").is_file():
@@ -408,6 +410,11 @@ def import_lerobot(
                 meta["audio_rate"] = rate
                 store = EpisodeStore.create(tmp, meta, image_shape=(h, w), state_dim=dims["state"],
                                             action_dim=dims["action"], audio_channels=audio.shape[0])
+            if use_index_column and ours is not None and ours.get("sample_rate") not in (None, rate):
+                raise BridgeError(
+                    f"{where}: audio file {audio_files[i]} is at {rate} Hz, the exported audio_index counts samples at "
+                    f"{ours.get('sample_rate')} Hz; give --audio-offset to compute the indices for these files"
+                )
             if rate != store.audio_rate:
                 raise BridgeError(f"{where}: audio file {audio_files[i]} is at {rate} Hz, the earlier ones at {store.audio_rate} Hz")
             if audio.shape[0] != store.audio_channels:
@@ -535,6 +542,7 @@ def export_lerobot(
         from .video import require_av
 
         require_av()
+    recover(out)
     if out.exists() and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
     if out.exists() and not (out / "meta" / "info.json").is_file():
