@@ -16,11 +16,11 @@ episode's ``sound_end_step`` and ``first_in_view_step``); the expert's path says
 from __future__ import annotations
 
 import argparse
-import platform
 from pathlib import Path
 
 import numpy as np
 
+from soundact.benchmark.floors import cpu_model
 from soundact.settings import HOLD_SILENCE_S, MEMORY_SETTINGS
 from soundact.sim import RingOffEnv
 from soundact.sim.env import CONTROL_RATE
@@ -62,8 +62,8 @@ def main() -> None:
     lines = [
         "# The memory settings' timeline (scripted expert)",
         "",
-        f"`python bench/memory_settings.py --fresh {a.fresh}`; CPU: {platform.processor() or platform.machine()} "
-        "(the timeline is geometry and seeds, the same on every CPU). Per setting: the ten fixed episodes plus "
+        f"`python bench/memory_settings.py --fresh {a.fresh}`, run on {cpu_model()} (the timeline is geometry and "
+        "seeds: it does not depend on the CPU). Per setting: the ten fixed episodes plus "
         f"{a.fresh} fresh ones. Silence: from the last step with the clock's direct sound to the first step with "
         f"the clock in the camera's view, on the expert's path. The arm is held until the clock has been silent "
         f"{HOLD_SILENCE_S} s.",
