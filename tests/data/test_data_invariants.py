@@ -169,3 +169,5 @@ def test_short_episodes_with_a_dropped_frame_and_zero_poses_are_not_refused(tmp_
                              audio=(0.1 * rng.standard_normal((2, 800 * t + 1600))).astype(np.float32),
                              audio_index=np.round(ts * 16000).astype(np.int64) + 800)
     EpisodeStore.open(tmp_path / "ok.zarr").verify()
+    windows = ObservationWindows(tmp_path / "ok.zarr", *SPEC)  # and training opens it: every step an item
+    assert len(windows) == 15 and windows[2]["audio"].shape == (2, 8000)
