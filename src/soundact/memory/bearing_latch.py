@@ -1,11 +1,17 @@
 """``bearing_latch``: a classical direction-of-arrival estimate, latched while the source is heard.
 
-While a step's band level is above ``threshold_db`` the memory updates its estimate of where the sound came from:
-the inter-channel level difference and the GCC-PHAT delay (smoothed with weight ``smoothing``), their coherence,
-the level, and the arm's position at that moment. When the sound is gone it keeps them, and counts the time since.
-What it tells the policy is expressed in the world frame with the arm's own motion: the latched direction cues, and
-where the arm was when it last heard the source relative to where it is now, so the estimate stays right while the
-arm moves after the sound has stopped. Nothing in it is learned but the projection to the fusion's width.
+Every step whose band level is above ``threshold_db`` adds its cues to the estimate of where the sound came from:
+the inter-channel level difference (ILD), the GCC-PHAT delay, their coherence, the level, and where the arm was at
+that moment. Each step counts with its band power above the threshold times its coherence, so the direct sound's
+loud, coherent frames decide the estimate and the room's reverberant tail, 20-30 dB quieter and diffuse, barely
+moves it. (An earlier version smoothed towards the newest heard steps; those are the tail, and on the simulator's
+held episodes its latched ILD told the side in about half of them, against 97 % for the power-weighted mean.)
+Older steps lose weight with a half-life of ``half_life_s``, against newer ones only: silence alone changes
+nothing. When the sound is gone the memory keeps the estimate and counts the time since.
+
+What it tells the policy is expressed in the world frame with the arm's own motion: the latched cues, and where
+the arm was when it heard the source relative to where it is now, so the estimate stays right while the arm moves
+after the sound has stopped. Nothing in it is learned but the projection to the fusion's width.
 
 The direction cues are those of the microphones' frame; the simulator's arm only translates, so that frame is the
 world's up to a fixed rotation. An arm that turns its wrist after the sound stops would need the rotation too.
@@ -13,14 +19,18 @@ world's up to a fixed rotation. An arm that turns its wrist after the sound stop
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from .base import AudioMemory
 from .features import ILD, LAG, LEVEL, PEAK
 from .params import BearingLatchParams
 
-# state layout
-HEARD, S_ILD, S_LAG, S_PEAK, S_LEVEL, ORIGIN, AGE = 0, 1, 2, 3, 4, slice(5, 8), 8
+# state layout: the total weight, then weighted sums of the cues and of the arm's position, then the age
+WEIGHT, S_ILD, S_LAG, S_PEAK, S_LEVEL, ORIGIN, AGE = 0, 1, 2, 3, 4, slice(5, 8), 8
+CUES = slice(S_ILD, S_LEVEL + 1)
+MAX_WEIGHT_DB = 60.0  # a step's weight is capped at this far above the threshold: fp32 sums stay exact enough
 
 
 class BearingLatchMemory(AudioMemory):
@@ -32,19 +42,29 @@ class BearingLatchMemory(AudioMemory):
 
     def step(self, state: torch.Tensor, features: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         p: BearingLatchParams = self.params  # type: ignore[assignment]
-        active = (features[:, LEVEL] * 60.0 > p.threshold_db)[:, None]
-        heard = state[:, HEARD:HEARD + 1] > 0
-        w = torch.where(heard, torch.full_like(state[:, :1], p.smoothing), torch.ones_like(state[:, :1]))
+        above_db = features[:, LEVEL:LEVEL + 1] * 60.0 - p.threshold_db
+        active = above_db > 0
+        weight = torch.pow(10.0, above_db.clamp(max=MAX_WEIGHT_DB) / 10.0) * features[:, PEAK:PEAK + 1].clamp(min=0.05)
+        weight = torch.where(active, weight, torch.zeros_like(weight))
+        decay = math.pow(0.5, 1.0 / (p.half_life_s * self.control_rate))
         cues = features[:, [ILD, LAG, PEAK, LEVEL]]
-        latched = (1 - w) * state[:, S_ILD:S_LEVEL + 1] + w * cues
-        on = torch.cat([torch.ones_like(state[:, :1]), latched, pose[:, :3].to(state.dtype),
-                        torch.zeros_like(state[:, :1])], dim=1)
-        off = torch.cat([state[:, :AGE], state[:, AGE:] + 1.0], dim=1)
-        return torch.where(active, on, off)
+        sums = torch.cat([state[:, :1], state[:, CUES], state[:, ORIGIN]], dim=1)
+        fresh = torch.cat([torch.ones_like(weight), cues, pose[:, :3].to(state.dtype)], dim=1) * weight
+        updated = torch.where(active, sums * decay + fresh, sums)
+        age = torch.where(active, torch.zeros_like(weight), state[:, AGE:] + 1.0)
+        return torch.cat([updated, age], dim=1)
+
+    def estimate(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(heard [B, 1] in {0, 1}, the weighted mean cues [B, 4] (ILD, delay, coherence, level), the weighted mean
+        position the arm heard them from [B, 3]); zeros where nothing was heard."""
+        total = state[:, WEIGHT:WEIGHT + 1]
+        heard = (total > 0).to(state.dtype)
+        scale = heard / total.clamp(min=1e-30)
+        return heard, state[:, CUES] * scale, state[:, ORIGIN] * scale
 
     def summary(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         p: BearingLatchParams = self.params  # type: ignore[assignment]
-        heard = state[:, HEARD:HEARD + 1]
-        offset = (state[:, ORIGIN] - pose[:, :3].to(state.dtype)) * heard  # where it was heard from, seen from here
+        heard, cues, origin = self.estimate(state)
+        offset = (origin - pose[:, :3].to(state.dtype)) * heard  # where it was heard from, seen from here
         age = (state[:, AGE:] / (p.horizon_s * self.control_rate)).clamp(max=1.0)
-        return torch.cat([heard, state[:, S_ILD:S_LEVEL + 1], offset * 5.0, age], dim=1)  # offsets in units of 20 cm
+        return torch.cat([heard, cues, offset * 5.0, age], dim=1)  # offsets in units of 20 cm

@@ -41,7 +41,8 @@ class NoMemoryParams(ComponentParams):
 class BearingLatchParams(MemoryParams):
     threshold_db: float = Field(-45.0, ge=-120, le=0, description="band level (dBFS) above which a step counts as "
                                                                    "hearing the source")
-    smoothing: float = Field(0.5, gt=0, le=1, description="weight of a new heard step in the latched estimate")
+    half_life_s: float = Field(30.0, gt=0, le=3600, description="how fast older heard steps lose weight against newer "
+                                                                 "ones, seconds (silence alone changes no estimate)")
     horizon_s: float = Field(10.0, gt=0, le=600, description="the age (seconds since last heard) that reads as 1")
 
 
