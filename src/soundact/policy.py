@@ -212,10 +212,28 @@ class SoundActPolicy(nn.Module):
         return self.compute_loss(batch)
 
     @torch.no_grad()
-    def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """Actions ``[B, horizon, action_dim]`` in the dataset's units."""
-        actions = self.head.sample(self.encode(obs), generator=generator)
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None,
+                             prefix: torch.Tensor | None = None) -> torch.Tensor:
+        """Actions ``[B, horizon, action_dim]`` in the dataset's units. ``prefix`` [B, d, action_dim] (dataset
+        units): actions already committed for the chunk's first ``d`` steps, which it keeps and continues from
+        (real-time chunking); only heads that can inpaint take one (:attr:`takes_prefix`)."""
+        cond = self.encode(obs)
+        if prefix is None:
+            actions = self.head.sample(cond, generator=generator)
+        elif not self.takes_prefix:
+            raise PolicyConfigError(f"the {self.spec.head.name} head cannot continue a committed prefix (real-time "
+                                    "chunking needs a diffusion or flow head); run without it")
+        else:
+            held = self.normalizer.normalize("action", prefix.to(cond.device).float())
+            actions = self.head.sample(cond, generator=generator, prefix=held)
         return self.normalizer.unnormalize("action", actions.float())
+
+    @property
+    def takes_prefix(self) -> bool:
+        """Whether the head samples around committed actions (``sample(..., prefix=...)``): the UNet heads do."""
+        from .heads.unet_head import UnetHead
+
+        return isinstance(self.head, UnetHead)
 
     def warm_up_augmentations(self) -> int:
         """Fill the noise banks of the audio augmentations now rather than over the first training steps (a

@@ -96,6 +96,27 @@ def test_after_the_sound_stops_the_memory_tells_the_side_and_the_window_cannot(s
     assert abs(float(mem.step_features(frames)[0, 1])) < 0.05  # no level difference left to hear
 
 
+@pytest.mark.parametrize("side, gains", [("left", (0.6, 0.15)), ("right", (0.15, 0.6))])
+def test_a_quieter_tail_from_the_other_side_does_not_flip_the_latch(side, gains):
+    """A room answers a sound with a tail 20-30 dB down, from everywhere. Here 0.5 s of the alarm from one side,
+    then 0.4 s of it 20 dB quieter and from the other side (a far wall's echo, the worst case), then silence: the
+    latch must still say the first side, since the direct sound is 100x the power of what follows it. (A latch
+    that follows the newest heard steps says the echo's side.)"""
+    memory = fitted(memory_spec("bearing_latch")).memory
+    echo = (0.1 * gains[1], 0.1 * gains[0])  # the other side, 20 dB down
+    sound = np.concatenate([stereo_tone(0.5, *gains), stereo_tone(0.4, *echo, seed=2),
+                            stereo_tone(1.0, 0.0, 0.0, seed=1)], axis=1)
+    audio = torch.from_numpy(sound)[:, ::3].contiguous()  # to 16 kHz: the tone is far below the new Nyquist
+    ends = torch.arange(1, sound.shape[1] // BLOCK + 1) * (BLOCK // 3)
+    feats = memory.episode_features(audio, ends)
+    tail = feats[11:18]  # the steps whose frame holds only the echo: heard, and from the other side
+    assert (tail[:, 0] * 60 > memory.params.threshold_db).all()
+    assert ((tail[:, 1] < 0) if side == "left" else (tail[:, 1] > 0)).all()
+    state = memory.scan(feats[None], torch.zeros(1, len(feats), 3), torch.ones(1, len(feats), dtype=torch.bool))
+    _, cues, _ = memory.estimate(state)
+    assert (cues[0, 0] > 0.2) if side == "left" else (cues[0, 0] < -0.2)
+
+
 def test_the_runner_carries_the_state_across_chunks_and_resets_it(tmp_path):
     from soundact.runtime import AsyncPolicyRunner, PolicyRunner
 

@@ -1,6 +1,11 @@
 """Training samples: observation windows and action trajectories over an :class:`EpisodeStore`.
 
-One item per step t of every selected episode (as the paper, after Diffusion Policy and ManiWAV):
+One item per step t of every selected episode (as the paper, after Diffusion Policy and ManiWAV), except the
+steps of an episode's held start (its info's ``hold_steps``: the memory settings hold the arm still while the
+alarm rings, and their recorded "stay" is the env's, not a demonstration). Those steps' observations stay in the
+later items' windows and memory history; they are not targets, because while the alarm is heard the expert of an
+ordinary episode moves, and a policy trained on both would learn to stand still at the sound half the time:
+trained with them, ``ours+bearing_latch@cpu`` barely moved in distribution (SR 0.00 on the ten fixed episodes).
 
 - ``image``: the ``n_obs_steps`` frames ending at t, resized to ``image_size``; float32 [T, 3, H, W] in
   [0, 1] (or uint8 0..255 with ``image_dtype="uint8"``, a quarter of the bytes through a DataLoader).
@@ -150,9 +155,10 @@ class ObservationWindows(Dataset):
         self._ep_len = st.episode_ends - starts
         self._audio_start = np.concatenate([[0], st.audio_episode_ends[:-1]])
         self._audio_len = st.audio_episode_ends - self._audio_start
-        self._items = np.concatenate(
-            [np.stack([np.full(self._ep_len[e], e), np.arange(self._ep_len[e])], axis=1) for e in self.episodes]
-        ).astype(np.int64)
+        self._items = np.concatenate([
+            np.stack([np.full(self._ep_len[e] - h, e), np.arange(h, self._ep_len[e])], axis=1)
+            for e in self.episodes for h in [self.held_steps(e)]
+        ]).astype(np.int64)
         self._resampler = WindowResampler(st.audio_rate, self.obs.audio_rate)
         self._n_audio = self.obs.audio_samples
         # in memory: every frame read once, each episode's audio resampled once (equal to the per-window path)
@@ -161,6 +167,14 @@ class ObservationWindows(Dataset):
         self._audio_cache: dict[int, torch.Tensor] = {}
         self._history_steps = 0  # with an audio memory attached: the steps of history each item carries
         self._features: dict[int, torch.Tensor] = {}
+
+    def held_steps(self, e: int) -> int:
+        """How many of episode ``e``'s first steps the arm was held for (0 for an ordinary episode); always leaves at
+        least the last step as a target."""
+        held = self.store.episode_info(e).get("hold_steps", 0)
+        if isinstance(held, bool) or not isinstance(held, (int, np.integer)) or held < 0:
+            raise DatasetError(f"{self.store.path}: episode {e}'s info has hold_steps {held!r}; expected an int >= 0")
+        return min(int(held), int(self._ep_len[e]) - 1)
 
     def attach_memory(self, memory: Any) -> None:
         """Give each item the history an audio memory (:class:`soundact.memory.base.AudioMemory`) is unrolled

@@ -230,6 +230,7 @@ def evaluate(
     precision: str | None = None,
     max_episode_steps: int | None = None,
     scenarios: list | None = None,
+    runner: PolicyRunner | None = None,
 ) -> EvalReport:
     """Run ``policy`` on every scenario of ``setting``; ``video`` saves the first episode (:func:`save_video`:
     an mp4 with the stereo track and level meters, or a GIF of the wrist view for a ``.gif`` path or without PyAV).
@@ -237,6 +238,9 @@ def evaluate(
     ``max_episode_steps`` shortens the time limit (tests only: the paper's limit is the env's 280 steps).
     ``scenarios`` replaces the setting's fixed list (e.g. more episodes drawn like the training ones, for a
     tighter estimate than the paper's ten); the setting still names the report and configures the env.
+    ``runner`` replaces the synchronous :class:`PolicyRunner` built here (e.g. an ``AsyncPolicyRunner`` with an
+    injected delay); it must run ``policy`` at the simulator's audio rate, and ``device`` and ``precision`` are
+    then its own.
     """
     from ..sim import RingOffEnv
     from ..sim.env import CONTROL_RATE
@@ -252,8 +256,11 @@ def evaluate(
     choice = inference_precision(policy.spec.training.precision, device, precision)
     log.info("eval %s: %s", setting, choice.describe())
     env = RingOffEnv(setting=setting, image_size=image_size or policy.spec.observation.image_size, **env_kwargs)
-    runner = PolicyRunner(policy, audio_rate=SIM_AUDIO_RATE, n_action_steps=n_action_steps, device=device,
-                          autocast_bf16=choice.bf16)
+    if runner is None:
+        runner = PolicyRunner(policy, audio_rate=SIM_AUDIO_RATE, n_action_steps=n_action_steps, device=device,
+                              autocast_bf16=choice.bf16)
+    elif runner.policy is not policy:
+        raise ValueError("evaluate: the runner given runs another policy than the one to evaluate")
     report = EvalReport(setting)
     try:
         for i, sc in enumerate(tqdm(scenarios, desc=f"eval {setting}", disable=not progress, unit="ep")):

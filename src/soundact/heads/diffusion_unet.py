@@ -16,24 +16,15 @@ UNet's weights. Their math runs in float32 outside autocast (the UNet itself may
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import logging
-import time
-from typing import Any, Literal
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
-from ..precision import native_bf16
-from . import cpu_weights as packing
-from .base import ActionHead
-from .cpu_weights import PackedKind, packed_weights, prepare_for_graph
+from .cpu_weights import packed_weights
 from .params import DiffusionUnetParams
-from .unet1d import ConditionalUnet1D
-
-log = logging.getLogger(__name__)
+from .unet_head import UnetHead, randn
 
 _SAMPLERS: dict[str, type] = {
     "ddim": DDIMScheduler,
@@ -42,52 +33,18 @@ _SAMPLERS: dict[str, type] = {
 }
 
 
-@functools.lru_cache(maxsize=1)
-def _cpu_has_native_bf16() -> bool:
-    return native_bf16("cpu")[0]
-
-
-def _planned_step(unet: ConditionalUnet1D, x: torch.Tensor, film_plan: list[torch.Tensor]) -> torch.Tensor:
-    """One denoising step with its FiLM projections planned ahead: what ``compile_denoiser`` hands to torch.compile
-    (a module-level function taking the UNet, so a copied head never calls into the original's weights)."""
-    return unet(x, None, film_plan=film_plan).float()
-
-
-def _randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
-    # drawn on the generator's own device, so a CPU generator gives the same numbers whatever the model's device
-    gen_device = generator.device if generator is not None else device
-    return torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
-
-
-class DiffusionUnetHead(ActionHead):
+class DiffusionUnetHead(UnetHead):
     """Diffusion Policy: denoises ``[B, horizon, action_dim]`` from Gaussian noise, conditioned on ``cond``."""
 
     Params = DiffusionUnetParams
     params: DiffusionUnetParams  # (the base stores any ComponentParams)
 
     def __init__(self, params: DiffusionUnetParams | dict, *, action_dim: int, horizon: int, cond_dim: int):
-        if not isinstance(params, DiffusionUnetParams):
-            params = DiffusionUnetParams.model_validate(params)
-        for name, value, low in (("action_dim", action_dim, 1), ("horizon", horizon, 1), ("cond_dim", cond_dim, 0)):
-            if not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
         super().__init__(params, action_dim=action_dim, horizon=horizon, cond_dim=cond_dim)
-        self.unet = ConditionalUnet1D(
-            input_dim=action_dim,
-            cond_dim=cond_dim,
-            down_dims=params.down_dims,
-            kernel_size=params.kernel_size,
-            n_groups=params.n_groups,
-            step_embed_dim=params.step_embed_dim,
-        )
         # plain attributes (not modules, not buffers): kept out of the state dict on purpose
         self._train_scheduler = DDPMScheduler(**self._scheduler_kwargs("ddpm"))
-        self._sampler_cls = _SAMPLERS[params.scheduler]
-        self._sampler_config = self._scheduler_kwargs(params.scheduler)
-        self._compiled_step: Any = None  # set by compile_denoiser (opt-in)
-        # which weight copies the loop's large convolutions use on a CPU (see packed_kind): "auto" (bf16 under
-        # bf16 autocast on a native-bf16 CPU), "int8" (opt-in) or "fp32" (the reference the others are tested against)
-        self.cpu_weights: Literal["auto", "fp32", "int8"] = "auto"
+        self._sampler_cls = _SAMPLERS[self.params.scheduler]
+        self._sampler_config = self._scheduler_kwargs(self.params.scheduler)
 
     # -- schedulers ------------------------------------------------------------------------------------
     def _scheduler_kwargs(self, kind: str) -> dict[str, Any]:
@@ -116,95 +73,14 @@ class DiffusionUnetHead(ActionHead):
         sched.set_timesteps(num_inference_steps or self.params.num_inference_steps, device=device)
         return sched
 
-    # -- inference precision ---------------------------------------------------------------------------
-    @staticmethod
-    def _fp32_on_cpu(device: torch.device) -> bool:
-        """Whether the denoising loop leaves a caller's CPU autocast for fp32.
-
-        At batch 1 the loop is ~50 small convolutions over 16-step sequences per denoising step: bound by reading
-        weights and by per-call overhead, not by arithmetic. On a CPU, autocast loses there even with AMX: every step
-        re-casts the fp32 weights, and oneDNN's bf16 convolutions are slow at these lengths, while the encoders,
-        which are compute bound, gain from bf16 (measurements: docs/performance.md, "Where the CPU defaults come
-        from"). So on a CPU the encoders follow the caller's precision and this loop runs in fp32, except for the
-        large convolutions, which use bf16 weight copies where the CPU has native bf16 (see :meth:`packed_kind`).
-        """
-        return device.type == "cpu" and torch.is_autocast_enabled("cpu")
-
-    def packed_kind(self, device: torch.device) -> PackedKind | None:
-        """Which packed weight copies the loop's large convolutions run on here (:mod:`.cpu_weights`), if any.
-
-        ``cpu_weights = "auto"`` (the default): bf16 copies where the caller asked for bf16 (CPU autocast in bf16)
-        and the CPU runs bf16 natively (an emulating CPU would be ~100x slower); ``"int8"``: int8 copies on any
-        CPU (opt-in: coarser rounding); ``"fp32"``: none. Off the CPU, never. A compiled step takes the bf16
-        copies too (as inputs of its graph), and int8 ones where the CPU has int8 GEMM instructions (oneDNN's
-        int8 GEMM; fbgemm's packed weights, which other CPUs use, cannot be traced: there a compiled step runs
-        fp32). Everything else in the loop (GroupNorm, Mish, FiLM, the small layers, the scheduler) stays fp32,
-        except that inside a graph the small layers take bf16 copies where the CPU runs bf16 natively.
-        """
-        if device.type != "cpu" or self.cpu_weights == "fp32":
-            return None
-        if self.cpu_weights == "int8":
-            return "int8" if self._compiled_step is None or packing.native_on_cpu("int8")[0] else None
-        bf16 = self._fp32_on_cpu(device) and torch.get_autocast_dtype("cpu") == torch.bfloat16
-        return "bf16" if bf16 and _cpu_has_native_bf16() else None
-
-    # -- optional compiled step ------------------------------------------------------------------------
-    def compile_denoiser(self, warmup_batch: int | None = 1, **compile_options: Any) -> float:
-        """Opt in to running each denoising step through ``torch.compile`` (inductor); returns the seconds the
-        warm-up (the compilation) took, 0 without one.
-
-        At batch 1 a step is ~50 small kernels whose per-call overhead outweighs their arithmetic; inductor fuses
-        GroupNorm, Mish and FiLM into the convolutions' neighbours. The compilation costs tens of seconds per
-        process (less with inductor's on-disk cache warm), so it suits a robot that loads once and runs for
-        hours, not a test. The warm-up samples one chunk at ``warmup_batch`` so the control loop never waits
-        for it; the graph is specialised to that batch size (another size compiles once more). If compiling
-        fails (no C++ compiler, an unsupported op), one WARNING says why and the step runs eagerly from then on.
-        The scheduler's update stays outside the graph: it indexes by timestep and would recompile per step.
-        """
-        options = {"dynamic": False, **compile_options}
-        self._compiled_step = torch.compile(_planned_step, **options)
-        if not warmup_batch:
-            return 0.0
-        param = next(self.unet.parameters())
-        start = time.perf_counter()
-        self.sample(torch.zeros(warmup_batch, self.cond_dim, device=param.device),
-                    generator=torch.Generator().manual_seed(0))
-        return time.perf_counter() - start
-
-    @property
-    def is_compiled(self) -> bool:
-        """Whether sampling runs the compiled step (False before ``compile_denoiser`` or after a fallback)."""
-        return self._compiled_step is not None
-
-    def _denoise(self, x: torch.Tensor, film_plan: list[torch.Tensor]) -> torch.Tensor:
-        if self._compiled_step is not None:
-            try:
-                return self._compiled_step(self.unet, x, film_plan)
-            except Exception as exc:  # noqa: BLE001 - the compiler's fault only if the eager step works
-                out = _planned_step(self.unet, x, film_plan)  # an error of the inputs raises here, as without compile
-                reason = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
-                log.warning("torch.compile of the denoising step failed (%s%s); sampling runs eagerly",
-                            type(exc).__name__, f": {reason}" if reason else "")
-                self._compiled_step = None
-                return out
-        return _planned_step(self.unet, x, film_plan)
-
-    # -- checks ----------------------------------------------------------------------------------------
-    def _check_cond(self, cond: torch.Tensor) -> None:
-        if cond.ndim != 2 or cond.shape[1] != self.cond_dim:
-            raise ValueError(f"cond must have shape [B, {self.cond_dim}], got {tuple(cond.shape)}")
-
     # -- training --------------------------------------------------------------------------------------
     def compute_loss(
         self, cond: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        self._check_cond(cond)
-        expected = (cond.shape[0], self.horizon, self.action_dim)
-        if tuple(actions.shape) != expected:
-            raise ValueError(f"actions must have shape {list(expected)}, got {list(actions.shape)}")
+        self._check_actions(cond, actions)
         device = actions.device
         clean = actions.float()
-        noise = _randn(tuple(clean.shape), generator, device)
+        noise = randn(tuple(clean.shape), generator, device)
         gen_device = generator.device if generator is not None else device
         steps = torch.randint(
             0, self.params.num_train_timesteps, (clean.shape[0],), generator=generator, device=gen_device
@@ -223,10 +99,14 @@ class DiffusionUnetHead(ActionHead):
         generator: torch.Generator | None = None,
         num_inference_steps: int | None = None,
         reference: bool = False,
+        prefix: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``reference=True`` runs the plain per-step UNet (the FiLM projections recomputed every step) that the
-        default planned path is tested against."""
+        default planned path is tested against. ``prefix`` [B, d, action_dim]: the first ``d`` actions are given
+        (already committed, for real-time chunking): after every step they are put back at that step's noise level
+        (inpainting, with one fixed noise draw), and they come out exactly."""
         self._check_cond(cond)
+        hold = self.check_prefix(prefix, cond.shape[0], cond.device)
         if num_inference_steps is not None and not 1 <= num_inference_steps <= self.params.num_train_timesteps:
             raise ValueError(
                 f"num_inference_steps must be in [1, {self.params.num_train_timesteps}], got {num_inference_steps}"
@@ -236,26 +116,43 @@ class DiffusionUnetHead(ActionHead):
         # tables with them and compares them in Python, which on a GPU would wait for the queue ~6 times a step (94
         # times a DDIM-16 chunk, counted)
         sched = self.make_sampler(num_inference_steps, device="cpu")
-        x = _randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
+        x = randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
+        noise = x.clone() if hold is not None else None
+        timesteps = list(sched.timesteps)
         if reference:
-            for t in sched.timesteps:
+            for i, t in enumerate(timesteps):
                 out = self.unet(x, t, cond).float()
                 with torch.autocast(device_type=device.type, enabled=False):
                     x = sched.step(out, t, x, generator=generator).prev_sample.float()
+                x = self._inpaint(x, hold, noise, timesteps, i)
             return x
-        fp32 = self._fp32_on_cpu(device)
-        packed = self.packed_kind(device)
-        ctx = torch.autocast(device_type="cpu", enabled=False) if fp32 else contextlib.nullcontext()
+        ctx, fp32, packed = self._loop_context(device)
         with ctx:
             # the conditioning is fixed for the whole chunk: every FiLM projection is computed once, up front
             plan = self.unet.plan(sched.timesteps.to(device), cond.float() if fp32 else cond)
-        if self._compiled_step is not None:
-            prepare_for_graph(self.unet, packed)  # the copies up to date, the kind a constant of the graph
+        self._prepare_graph(packed)
         for i, t in enumerate(sched.timesteps):
             with ctx, packed_weights(packed):
                 out = self._denoise(x, plan[i])
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()
+            x = self._inpaint(x, hold, noise, timesteps, i)
+        return x
+
+    def _inpaint(self, x: torch.Tensor, hold: torch.Tensor | None, noise: torch.Tensor | None,
+                 timesteps: list, i: int) -> torch.Tensor:
+        """After step ``i``: the committed prefix at the noise level of the next timestep (clean after the last)."""
+        if hold is None or hold.shape[1] == 0:
+            return x
+        assert noise is not None
+        d = hold.shape[1]
+        x = x.clone()
+        if i + 1 < len(timesteps):
+            t = torch.as_tensor([int(timesteps[i + 1])] * x.shape[0])
+            with torch.autocast(device_type=x.device.type, enabled=False):
+                x[:, :d] = self._train_scheduler.add_noise(hold, noise[:, :d], t.to(x.device))  # type: ignore[attr-defined]
+        else:
+            x[:, :d] = hold
         return x
 
     def extra_repr(self) -> str:

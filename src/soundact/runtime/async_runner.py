@@ -12,6 +12,20 @@ largest of the last few chunks', so a request is made early enough for the chunk
 dry. Time is counted in control steps (calls of :meth:`select_action`), so the loop must call it at the control
 rate for the threshold to mean what it says.
 
+**Real-time chunking** (``real_time_chunking``, on by default where the head can inpaint, i.e. the diffusion and
+flow heads; after Black, Galliker and Levine 2025). Without it, the arriving chunk was sampled independently of the
+queue it replaces, and the arm jumps from one plan to another at the seam. With it, the request hands the policy
+the actions already committed: the one executed at the request's step and the whole queue behind it. The chunk is
+sampled with those held fixed (inpainted at every solver step) and continues from them. However many control
+steps pass before it arrives (counted as they are consumed, never estimated from a latency), the steps it takes
+over from are ones it was given, so the switch is seamless, and the new observation shapes everything after them.
+This is the hard-masked form: it freezes the whole queue, not only the steps the delay will consume, so it reacts
+one queue later than the soft-masked guidance of the paper.
+
+``delay_steps`` injects an inference delay measured in control steps: a chunk requested at step ``s`` is taken at
+step ``s + delay_steps`` (waited for there if not ready), never earlier. It is for a simulated loop, which does not
+run in real time: it makes a given delay (200 ms at 20 Hz: 4 steps) deterministic, however fast the CPU.
+
 The policy only ever runs in the worker thread (one forward at a time, the runner's generator used there alone);
 observations are copied when taken and when snapshotted, so the caller may reuse its buffers. An error of the
 worker (an :class:`~.errors.UnsafeActionError` for a NaN chunk, say) is raised by the next :meth:`select_action`.
@@ -36,6 +50,7 @@ class _Pending:
     future: Future
     step: int  # the control step whose observation the chunk is conditioned on
     t_request: float
+    committed: int = 0  # its leading steps given as already committed (real-time chunking)
 
 
 class AsyncPolicyRunner(PolicyRunner):
@@ -49,10 +64,14 @@ class AsyncPolicyRunner(PolicyRunner):
         threshold: int | None = None,
         margin_steps: int = 1,
         latency_window: int = 5,
+        real_time_chunking: bool | None = None,
+        delay_steps: int | None = None,
         **kwargs,
     ):
         """``control_rate`` (Hz) defaults to the spec's; ``threshold`` fixes the queue length that triggers a
-        request (in ``[0, n_action_steps - 1]``), else it is chosen from the measured latency."""
+        request (in ``[0, n_action_steps - 1]``), else it is chosen from the measured latency (or from
+        ``delay_steps``). ``real_time_chunking``: None (default) is on where the policy's head can take committed
+        actions, off otherwise; True where it cannot is an error."""
         super().__init__(policy, audio_rate=audio_rate, n_action_steps=n_action_steps, **kwargs)
         rate = self.obs_spec.control_rate if control_rate is None else control_rate
         if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) \
@@ -66,6 +85,16 @@ class AsyncPolicyRunner(PolicyRunner):
         for name, v, lo in (("margin_steps", margin_steps, 0), ("latency_window", latency_window, 1)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise RunnerConfigError(f"{name} must be an int >= {lo}, got {v!r}")
+        takes = bool(getattr(policy, "takes_prefix", False))
+        if real_time_chunking and not takes:
+            raise RunnerConfigError(f"real_time_chunking needs a head that can continue committed actions (diffusion "
+                                    f"or flow); this policy's is {self.policy.spec.head.name!r}")
+        self.real_time_chunking = takes if real_time_chunking is None else bool(real_time_chunking)
+        if delay_steps is not None and (isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer))
+                                        or not 0 <= delay_steps <= self.action_spec.horizon):
+            raise RunnerConfigError(f"delay_steps must be an int in [0, horizon = {self.action_spec.horizon}], "
+                                    f"got {delay_steps!r}")
+        self.delay_steps = None if delay_steps is None else int(delay_steps)
         self.fixed_threshold = None if threshold is None else int(threshold)
         self.margin_steps, self.latency_window = int(margin_steps), int(latency_window)
         self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(max_workers=1, thread_name_prefix="soundact-policy")
@@ -102,21 +131,39 @@ class AsyncPolicyRunner(PolicyRunner):
     def _threshold(self) -> int:
         if self.fixed_threshold is not None:
             return self.fixed_threshold
+        if self.delay_steps is not None:
+            return max(0, min(self.delay_steps + self.margin_steps, self.n_action_steps - 1))
         recent = [r.latency_s for r in self.records[-self.latency_window:]]
         if not recent:
             return self.n_action_steps - 1  # nothing measured yet: ask as early as possible
         k = math.ceil(max(recent) * self.control_rate) + self.margin_steps
         return max(0, min(k, self.n_action_steps - 1))
 
-    def _work(self, snap: dict) -> tuple[np.ndarray, float]:
-        chunk = self._predict(snap)
+    def _work(self, snap: dict, committed: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        chunk = self._predict(snap, committed)
         return chunk, time.perf_counter()  # ready time taken here: the main thread may notice it later
 
-    def _request(self, step: int) -> None:
+    def _request(self, step: int, executed: np.ndarray | None = None) -> None:
+        """Ask for the chunk of ``step``; ``executed``: the action already sent for that step (its chunk index 0),
+        which with the queue behind it is what real-time chunking commits the chunk to."""
         if self._executor is None:
             raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         snap = self.snapshot()
-        self._pending = _Pending(self._executor.submit(self._work, snap), step, time.perf_counter())
+        committed = None
+        if self.real_time_chunking and executed is not None:
+            committed = np.stack([executed, *self._actions])[: self.action_spec.horizon - 1].copy()
+        self._pending = _Pending(self._executor.submit(self._work, snap, committed), step, time.perf_counter(),
+                                 0 if committed is None else len(committed))
+
+    def _ready(self, step: int) -> bool:
+        """Whether the pending chunk is taken at ``step``: as soon as it is done, or, with an injected delay, at
+        exactly ``delay_steps`` after its request."""
+        pending = self._pending
+        if pending is None:
+            return False
+        if self.delay_steps is not None:
+            return step - pending.step >= self.delay_steps
+        return pending.future.done()
 
     def _integrate(self, step: int) -> None:
         """Take the pending chunk (waiting for it if need be); its steps before ``step`` are dropped."""
@@ -125,7 +172,7 @@ class AsyncPolicyRunner(PolicyRunner):
         chunk, t_ready = pending.future.result()  # re-raises the worker's error here, in the control loop
         m = step - pending.step
         rec = ChunkRecord(index=len(self.records), requested_at_step=pending.step,
-                          latency_s=t_ready - pending.t_request)
+                          latency_s=t_ready - pending.t_request, committed_steps=pending.committed)
         self.records.append(rec)
         # n_action_steps from the step that is now: the actions are as far ahead of their observation as in a
         # synchronous loop that waited for the chunk; the chunk's later steps are its plan for those times
@@ -151,7 +198,7 @@ class AsyncPolicyRunner(PolicyRunner):
         """Take this step's observation -> one action, without waiting for the policy unless the queue is empty."""
         self._push(obs, audio_rate)
         step = self.steps - 1
-        if self._pending is not None and self._pending.future.done():
+        if self._ready(step):
             self._integrate(step)
         if not self._actions:
             t0 = time.perf_counter()
@@ -164,5 +211,5 @@ class AsyncPolicyRunner(PolicyRunner):
                 self._stall_wait += time.perf_counter() - t0
         action = self._actions.popleft()
         if self._pending is None and len(self._actions) <= self._threshold():
-            self._request(step)
+            self._request(step, action)
         return action

@@ -44,6 +44,7 @@ class ChunkRecord:
     used_from_step: int | None = None  # None: discarded (it arrived after all its steps had passed)
     latency_s: float = float("nan")  # from the request to the chunk being ready
     dropped_steps: int = 0  # leading steps of the chunk whose time had already passed when it arrived
+    committed_steps: int = 0  # leading steps given to it as already committed (real-time chunking), kept as they were
 
 
 @dataclass
@@ -241,11 +242,15 @@ class PolicyRunner:
         return self.batch_from(self.snapshot())
 
     # -- prediction ------------------------------------------------------------------------------------
-    def _predict(self, snap: dict[str, np.ndarray]) -> np.ndarray:
-        """One chunk ``[horizon, dim]`` from a snapshot, checked before anyone can execute it."""
+    def _predict(self, snap: dict[str, np.ndarray], committed: np.ndarray | None = None) -> np.ndarray:
+        """One chunk ``[horizon, dim]`` from a snapshot, checked before anyone can execute it; ``committed``
+        [d, dim]: its first ``d`` actions, already committed to the arm (real-time chunking)."""
         batch = self.batch_from(snap)
+        kwargs = {}
+        if committed is not None and len(committed):
+            kwargs["prefix"] = torch.from_numpy(np.asarray(committed, np.float32))[None].to(self.device)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast_bf16):
-            actions = self.policy.predict_action_chunk(batch, generator=self.generator)
+            actions = self.policy.predict_action_chunk(batch, generator=self.generator, **kwargs)
         index = self.chunks_predicted
         self.chunks_predicted += 1
         chunk = torch.as_tensor(actions)[0].float().cpu().numpy()
