@@ -7,7 +7,9 @@ episodes as bench/eval_wide.py. Prints a markdown table (with 95 % Wilson interv
     python bench/sampler_steps.py runs/demo/policy --episodes 40 --out bench/sampler_steps.md
 
 Several checkpoints (one per training seed, say) are run one after another on the same episodes, and a last table
-pools each sampler's episodes over them; ``--variants ddim:16 dpm_solver:4`` picks the samplers.
+pools each sampler's episodes over them; ``--variants ddim:16 dpm_solver:4`` picks the samplers. ``flow:N`` is a
+flow-matching head (``flow_unet``) in N Euler steps: it applies to flow checkpoints, the diffusers samplers to
+diffusion ones, and each checkpoint runs the variants of its kind.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
 from soundact.heads.diffusion_unet import _SAMPLERS
+from soundact.heads.flow_unet import FlowUnetHead
 from soundact.precision import inference_precision
 from soundact.sim.scenarios import sample_training_scenario
 
@@ -32,6 +35,9 @@ VARIANTS = [("ddim", 16), ("ddim", 8), ("dpm_solver", 8), ("dpm_solver", 4)]
 
 def with_sampler(policy, scheduler: str, steps: int):
     p = copy.deepcopy(policy)
+    if scheduler == "flow":
+        p.set_inference_steps(steps)
+        return p
     head = p.head
     head.params = head.params.model_copy(update={"scheduler": scheduler, "num_inference_steps": steps})
     head._sampler_cls = _SAMPLERS[scheduler]
@@ -63,15 +69,18 @@ def main() -> None:
     a = ap.parse_args()
     variants = VARIANTS if not a.variants else [(v.split(":")[0], int(v.split(":")[1])) for v in a.variants]
     for scheduler, _ in variants:
-        if scheduler not in _SAMPLERS:
-            ap.error(f"unknown sampler {scheduler!r}; known: {', '.join(_SAMPLERS)}")
+        if scheduler not in (*_SAMPLERS, "flow"):
+            ap.error(f"unknown sampler {scheduler!r}; known: {', '.join(_SAMPLERS)}, flow")
     scenarios = [sample_training_scenario(a.first_seed + i, side=("left", "right")[i % 2]) for i in range(a.episodes)]
     header = ["| checkpoint | sampler | steps | head ms / chunk | SR | 95 % interval | PSR |",
               "| --- | --- | ---: | ---: | ---: | --- | ---: |"]
     rows, pooled = list(header), {v: [0, 0, 0] for v in variants}
     for checkpoint in a.checkpoints:
         base = load_policy(checkpoint).eval()
+        flow_head = isinstance(base.head, FlowUnetHead)
         for scheduler, steps in variants:
+            if (scheduler == "flow") != flow_head:
+                continue  # a variant of the other head kind
             policy = with_sampler(base, scheduler, steps)
             ms = head_ms(policy)
             report = evaluate(policy, "in_distribution", scenarios=scenarios, progress=False)
@@ -88,6 +97,8 @@ def main() -> None:
         rows += ["", "Pooled over the checkpoints:", "", "| sampler | steps | SR | 95 % interval | PSR |",
                  "| --- | ---: | ---: | --- | ---: |"]
         for (scheduler, steps), (k, kp, n) in pooled.items():
+            if not n:
+                continue
             lo, hi = wilson(k, n)
             rows.append(f"| {scheduler} | {steps} | {k / n:.2f} ({k}/{n}) | {lo:.2f}-{hi:.2f} | {kp / n:.2f} |")
     command = " ".join(["python bench/sampler_steps.py", *a.checkpoints, "--episodes", str(a.episodes)]

@@ -48,6 +48,23 @@ def test_training_writes_a_self_contained_checkpoint(dataset, tmp_path):
     assert actions.shape == (1, spec.action.horizon, 3)
 
 
+def test_a_flow_head_trains_checkpoints_and_samples_in_the_steps_asked(dataset, tmp_path):
+    spec = tiny_spec("ours_flow")
+    assert spec.head.name == "flow_unet"
+    train(spec, dataset, tmp_path / "run", max_steps=3, progress=False, log_every=1)
+    policy = load_policy(tmp_path / "run")
+    assert policy.spec == spec and policy.head.params.num_inference_steps == 2
+    o = spec.observation
+    obs = {"image": torch.rand(1, 2, 3, o.image_size, o.image_size), "state": torch.zeros(1, 2, 4),
+           "audio": torch.zeros(1, 2, o.audio_samples)}
+    calls = []
+    policy.head.unet.final.register_forward_hook(lambda *_: calls.append(1))
+    policy.set_inference_steps(1)
+    assert policy.predict_action_chunk(obs).shape == (1, spec.action.horizon, 3) and len(calls) == 1
+    with pytest.raises(ValueError, match="0 inference steps for the flow_unet head"):
+        policy.set_inference_steps(0)
+
+
 def test_resuming_continues_from_the_last_checkpoint(dataset, tmp_path):
     spec = tiny_spec("audio_only")
     run = tmp_path / "run"

@@ -11,6 +11,7 @@ import logging
 from typing import TYPE_CHECKING, Any
 
 import torch
+from pydantic import ValidationError
 from torch import nn
 
 from .errors import SoundactError
@@ -256,6 +257,18 @@ class SoundActPolicy(nn.Module):
             setattr(self.head, "cpu_weights", kind)  # noqa: B010 - any head class that has the switch
         elif kind != "auto":
             log.info("the %s head has no packed weights; %s leaves it as it is", self.spec.head.name, kind)
+
+    def set_inference_steps(self, steps: int) -> None:
+        """Sample the head in ``steps`` steps from now on (a diffusion or flow head; checked against its params'
+        rules, e.g. at most the diffusion head's training timesteps). The checkpoint's spec is left as it was."""
+        params = getattr(self.head, "params", None)
+        if params is None or "num_inference_steps" not in type(params).model_fields:
+            raise PolicyConfigError(f"the {self.spec.head.name} head has no inference step count to set")
+        try:
+            self.head.params = type(params).model_validate({**params.model_dump(), "num_inference_steps": steps})
+        except ValidationError as exc:
+            problems = "; ".join(e["msg"] for e in exc.errors())
+            raise PolicyConfigError(f"{steps} inference steps for the {self.spec.head.name} head: {problems}") from None
 
     def channels_last_encoders(self) -> int:
         """Lay the 2-D convolution weights of the encoders that ask for it (``channels_last_on_cpu``: the ResNet

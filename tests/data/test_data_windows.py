@@ -21,7 +21,7 @@ LENGTHS = (30, 45)  # steps per episode
 RAMP = 2.0**-16
 
 
-def build(path, rate=16000, spb=800, c=2, hw=(16, 16), lengths=LENGTHS, signal="ramp"):
+def build(path, rate=16000, spb=800, c=2, hw=(16, 16), lengths=LENGTHS, signal="ramp", infos=None):
     """Episode e, step t: frame pixels = 10 e + t, state = [e, t, 2t, 3t], action = [t, 10 t, 100 e];
     audio sample i of an episode = i * RAMP (ramp, channel 1 negated) or a slow sine; audio_index[t] = (t + 1) spb."""
     store = EpisodeStore.create(path, {"control_rate": 20.0, "audio_rate": rate})
@@ -42,6 +42,7 @@ def build(path, rate=16000, spb=800, c=2, hw=(16, 16), lengths=LENGTHS, signal="
             timestamp=t / 20.0,
             audio=audio,
             audio_index=(t + 1) * spb,
+            info=(infos or {}).get(e, {}),
         )
     return store
 
@@ -205,3 +206,18 @@ def test_in_memory_items_equal_the_on_disk_items(tmp_path, rate, spb):
         assert a.keys() == b.keys()
         for k in a:
             torch.testing.assert_close(a[k], b[k], atol=2e-6, rtol=0, msg=f"item {i}, {k}")
+
+
+def test_the_steps_of_a_held_start_are_history_not_targets(tmp_path):
+    """A memory setting's held start (info hold_steps): its "stay" is the env's, so no item starts there; the items
+    after it still see those steps in their windows."""
+    store = build(tmp_path / "held.zarr", infos={1: {"hold_steps": 20}})
+    ds = ObservationWindows(store, *spec(n_obs_steps=2))
+    assert len(ds) == LENGTHS[0] + LENGTHS[1] - 20
+    assert [ds.index(i) for i in range(LENGTHS[0], LENGTHS[0] + 2)] == [(1, 20), (1, 21)]
+    first = ds[LENGTHS[0]]
+    assert first["state"][:, 1].tolist() == [19.0, 20.0]  # the window reaches back into the held steps
+    assert first["action"][0, 0] == 20.0
+    bad = build(tmp_path / "bad.zarr", infos={0: {"hold_steps": -3}})
+    with pytest.raises(DatasetError, match="episode 0's info has hold_steps -3; expected an int >= 0"):
+        ObservationWindows(bad, *spec())

@@ -136,9 +136,9 @@ def test_the_runner_refuses_bad_settings():
 def _delayed(policy, delay: float):
     forward = policy.predict_action_chunk
 
-    def slow(obs, generator=None):
+    def slow(obs, generator=None, **kwargs):
         time.sleep(delay)
-        return forward(obs, generator=generator)
+        return forward(obs, generator=generator, **kwargs)
 
     policy.predict_action_chunk = slow
     return policy

@@ -29,7 +29,9 @@ class CliError(SoundactError):
 
 
 def add_inference_flags(p: argparse.ArgumentParser) -> None:
-    """``--compile`` and ``--head-weights``, shared by the commands that run a policy (eval, run)."""
+    """``--compile``, ``--head-weights`` and ``--inference-steps``, shared by the commands that run a policy (eval,
+    run)."""
+    from .flags import COUNT
     p.add_argument("--compile", action="store_true",
                    help="run the diffusion head's denoising step through torch.compile (on the bf16 weight copies "
                         "where those are used): faster chunks after a one-off compilation of tens of seconds at "
@@ -39,6 +41,9 @@ def add_inference_flags(p: argparse.ArgumentParser) -> None:
                         "is bf16 and the CPU has native bf16, else fp32), fp32, or int8 copies (a quarter of the "
                         "bytes, on any CPU; coarser, so check success before relying on it; with --compile only "
                         "on CPUs with AMX-INT8 or AVX512-VNNI)")
+    p.add_argument("--inference-steps", type=COUNT, metavar="N",
+                   help="sample the head in N steps instead of its spec's (diffusion: denoising steps, at most its "
+                        "training timesteps; flow: solver steps, 1-100)")
 
 
 def apply_inference_flags(policy, args: argparse.Namespace) -> None:
@@ -55,6 +60,11 @@ def apply_inference_flags(policy, args: argparse.Namespace) -> None:
             raise CliError(f"--compile and --head-weights int8 do not combine on this CPU: {why}, so int8 runs on "
                            "fbgemm, whose packed weight a compiled step cannot take; use one or the other")
     policy.set_head_weights(args.head_weights)
+    if getattr(args, "inference_steps", None) is not None:
+        try:
+            policy.set_inference_steps(args.inference_steps)
+        except ValueError as exc:
+            raise CliError(f"--inference-steps: {exc}") from None
     if args.compile:
         policy.compile_for_inference(args.device, args.precision)
 

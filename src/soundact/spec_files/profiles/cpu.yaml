@@ -25,6 +25,8 @@ components:
   # per chunk; over three training seeds on 40 fresh episodes each it scored SR 0.83 (100/120) against DDIM 16's
   # 0.81 (97/120), PSR 0.62 against 0.49 (bench/sampler_steps_3seeds.md). The paper's spec keeps DDIM 16.
   diffusion_unet: {down_dims: [64, 128, 256], prediction_type: sample, scheduler: dpm_solver, num_inference_steps: 4}
+  # the flow head's UNet sized as the diffusion head's, so the two are compared on the same network
+  flow_unet: {down_dims: [64, 128, 256]}
   # milder distractor noise (SNR 5..20 dB rather than -5..15): with a few minutes of training the full level
   # drowns the level-difference cue before the policy has learned it
   spatial_noise: {level_range: [5.0, 20.0]}

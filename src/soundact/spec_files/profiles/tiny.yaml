@@ -13,5 +13,6 @@ components:
   attention: &fusion {depth: 1, heads: 2}
   paper_attention: *fusion
   diffusion_unet: {down_dims: [16, 32], n_groups: 4}
+  flow_unet: {down_dims: [16, 32], n_groups: 4}
 # fp32: the same numbers on every machine (auto could pick bf16 on one CPU and not another)
 training: {batch_size: 4, epochs: 1, warmup_steps: 2, checkpoint_every: 2, precision: fp32}
