@@ -26,7 +26,7 @@ from soundact.benchmark.floors import cpu_label
 from soundact.benchmark.policy_bench import autocast_for, fitted_policy, precisions_to_run, random_batch
 from soundact.encoders.audio import stft_magnitude
 from soundact.specs import load_spec
-from soundact.train.trainer import clip_gradients, make_ema, make_optimizer
+from soundact.train.step import clip_gradients, make_ema, make_optimizer
 
 AUDIO_AND_VISION = ("resnet18", "stft_magnitude")  # the ResNets of `ours` under the CPU profile
 

@@ -9,7 +9,8 @@ from torch import nn
 
 from helpers import synthetic_store, tiny_spec, train_until
 from soundact import precision
-from soundact.train.trainer import Trainer, match_state_layouts
+from soundact.train.step import match_state_layouts
+from soundact.train.trainer import Trainer
 
 
 @pytest.fixture(scope="module")

@@ -225,6 +225,9 @@ class SoundActPolicy(nn.Module):
             raise PolicyConfigError(f"the {self.spec.head.name} head cannot continue a committed prefix (real-time "
                                     "chunking needs a diffusion or flow head); run without it")
         else:
+            from .heads.unet_head import UnetHead
+
+            assert isinstance(self.head, UnetHead)  # what takes_prefix says
             held = self.normalizer.normalize("action", prefix.to(cond.device).float())
             actions = self.head.sample(cond, generator=generator, prefix=held)
         return self.normalizer.unnormalize("action", actions.float())

@@ -52,7 +52,7 @@ def test_time_sampling_rules_have_their_shapes():
     ushape = sample_times(n, "u_shaped", 4.0, _gen(), torch.device("cpu"))
     beta = sample_times(n, "beta", 4.0, _gen(), torch.device("cpu"))
     for t in (u, ushape, beta):
-        assert 0.0 <= float(t.min()) and float(t.max()) <= 1.0
+        assert float(t.min()) >= 0.0 and float(t.max()) <= 1.0
     ends = lambda t: float(((t < 0.1) | (t > 0.9)).float().mean())  # noqa: E731
     # cosh(a (t - 1/2)) with a = 4: the mass within 0.1 of either end, by its CDF
     expected = 1 - math.sinh(4 * 0.4) / math.sinh(2.0)
@@ -87,14 +87,17 @@ def test_planned_sampling_matches_the_reference_path(solver, steps):
     torch.testing.assert_close(fast, ref, atol=1e-5, rtol=1e-5)
 
 
+def _evaluations(head, steps) -> int:
+    calls = []
+    handle = head.unet.final.register_forward_hook(lambda *_: calls.append(1))
+    head.sample(torch.randn(1, 5), _gen(), num_inference_steps=steps)
+    handle.remove()
+    return len(calls)
+
+
 def test_the_solvers_evaluate_the_network_as_often_as_they_say():
-    for solver, per_step in (("euler", 1), ("midpoint", 2)):
-        head = _head(solver=solver).eval()
-        calls = []
-        handle = head.unet.final.register_forward_hook(lambda *_: calls.append(1))
-        head.sample(torch.randn(1, 5), _gen(), num_inference_steps=3)
-        handle.remove()
-        assert len(calls) == 3 * per_step, solver
+    assert _evaluations(_head(solver="euler").eval(), 3) == 3
+    assert _evaluations(_head(solver="midpoint").eval(), 3) == 6
 
 
 def test_one_euler_step_is_noise_plus_the_velocity_at_zero():

@@ -185,21 +185,17 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
 
 
 def training_step(policy: SoundActPolicy, spec: PolicySpec, precision: str, device: str | torch.device = "cpu"):
-    """``step(batch)``: one optimizer step as the trainer takes it (forward loss under ``precision``, backward,
-    gradient clipping, AdamW, EMA), with its optimizer and EMA built as the trainer builds them."""
-    from ..train.trainer import clip_gradients, make_ema, make_optimizer
+    """``step(batch)``: one optimizer step, the trainer's own (:func:`soundact.train.step.optimizer_step`: forward
+    loss under ``precision``, backward, gradient clipping, AdamW, the EMA), with its optimizer and EMA built as the
+    trainer builds them. The trainer's learning-rate schedule is a scalar update, left out."""
+    from ..train.step import make_ema, make_optimizer, optimizer_step
 
     params = [p for p in policy.parameters() if p.requires_grad]
     opt, ema = make_optimizer(params, spec.training), make_ema(params, spec.training)
 
     def step(data: dict[str, torch.Tensor]) -> None:
-        with autocast_for(precision, device):
-            loss = policy.compute_loss(data)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_gradients(params, spec.training.grad_clip)
-        opt.step()
-        ema.step(params)
+        optimizer_step(policy, data, optimizer=opt, params=params, ema=ema, grad_clip=spec.training.grad_clip,
+                       bf16=precision == "bf16")
 
     return step
 

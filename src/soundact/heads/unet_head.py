@@ -17,7 +17,7 @@ import torch
 from ..precision import native_bf16
 from . import cpu_weights as packing
 from .base import ActionHead
-from .cpu_weights import PackedKind, packed_weights, prepare_for_graph
+from .cpu_weights import PackedKind, prepare_for_graph
 from .params import UnetParams
 from .unet1d import ConditionalUnet1D
 
@@ -139,6 +139,14 @@ class UnetHead(ActionHead):
                 self._compiled_step = None
                 return out
         return _planned_step(self.unet, x, film_plan)
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None,  # pragma: no cover
+               num_inference_steps: int | None = None, reference: bool = False,
+               prefix: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised trajectories ``[B, horizon, action_dim]``; ``prefix`` [B, d, action_dim] keeps given leading
+        actions exactly and samples the rest around them (real-time chunking)."""
+        raise NotImplementedError
 
     # -- checks ----------------------------------------------------------------------------------------
     def _check_cond(self, cond: torch.Tensor) -> None:

@@ -51,6 +51,7 @@ from .run_folder import (
     clear_run_dir,
     write_run_record,
 )
+from .step import make_ema, make_optimizer, match_state_layouts, optimizer_step
 
 log = logging.getLogger(__name__)
 METRICS_HEADER = ["step", "epoch", "loss", "lr", "seconds", "val_loss"]
@@ -179,43 +180,6 @@ def _same_run_spec(saved: str, spec: PolicySpec) -> bool:
         return same_spec(resolve_spec(yaml.safe_load(saved), "the run's saved spec"), spec)
     except (SpecError, yaml.YAMLError, TypeError, ValueError):
         return False
-
-
-def make_optimizer(params: list[torch.nn.Parameter], t: Any) -> torch.optim.AdamW:
-    """AdamW with the spec's settings; its fused kernel (one pass over all parameters, the same update rule) on the
-    devices that have one. With ~250 parameter tensors in the CPU profile, the per-tensor loop is ~10 % of a step."""
-    fused = bool(params) and all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params)
-    return torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay, fused=fused or None)
-
-
-def make_ema(params: list[torch.nn.Parameter], t: Any):
-    """diffusers' EMA of the weights (Diffusion Policy's warm-up schedule), updated with torch's foreach kernels."""
-    from diffusers.training_utils import EMAModel
-
-    return EMAModel(params, decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0,
-                    foreach=True)
-
-
-def match_state_layouts(optimizer: torch.optim.Optimizer) -> int:
-    """Give each optimizer state tensor its parameter's memory layout; returns how many changed. torch's fused CPU
-    AdamW walks a parameter, its gradient and its state through memory in step, so a state saved by a run whose
-    encoders were laid out otherwise (channels-last in fp32 on x86, :func:`prepare_for_cpu_training`; contiguous
-    elsewhere) would be paired with the wrong elements, silently."""
-    changed = 0
-    for group in optimizer.param_groups:
-        for p in group["params"]:
-            state = optimizer.state.get(p, {})
-            for key, value in state.items():
-                if torch.is_tensor(value) and value.shape == p.shape and value.stride() != p.stride():
-                    state[key] = torch.empty_like(p, dtype=value.dtype).copy_(value)
-                    changed += 1
-    return changed
-
-
-def clip_gradients(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
-    """The global gradient-norm clip, through the foreach kernels on every device (torch's default uses them on
-    CUDA only)."""
-    return torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
 
 
 class Trainer:
@@ -401,14 +365,8 @@ class Trainer:
     def step(self, batch: dict[str, torch.Tensor]) -> float:
         """One optimizer step on ``batch``; returns its loss."""
         batch = {k: v.to(self.dev, non_blocking=True) for k, v in batch.items()}
-        with torch.autocast(self.dev.type, dtype=torch.bfloat16, enabled=self.use_bf16):
-            loss = self.model(batch)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_gradients(self.params, self.spec.training.grad_clip)
-        self.optimizer.step()
-        self.schedule.step()
-        self.ema.step(self.params)
+        loss = optimizer_step(self.model, batch, optimizer=self.optimizer, params=self.params, ema=self.ema,
+                              grad_clip=self.spec.training.grad_clip, bf16=self.use_bf16, schedule=self.schedule)
         self.steps_done += 1
         self.last_loss = float(loss.detach())
         if not math.isfinite(self.last_loss):
