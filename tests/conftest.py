@@ -32,6 +32,17 @@ def _bf16_gemm_as_the_flags_say(monkeypatch):
     monkeypatch.setattr(precision, "bf16_gemm_slowdown", lambda: 0.5)
 
 
+@pytest.fixture(autouse=True)
+def _training_step_timing_faked(monkeypatch, tmp_path_factory):
+    """``precision: auto`` also times the spec's training step where bf16 is native (train/auto_precision.py): a
+    test must not depend on this machine's timing, so it is faked to "bf16 twice as fast" (what the flags say)
+    and cached in a folder of the session's own. tests/test_auto_precision.py fakes it otherwise and runs it."""
+    from soundact.train import auto_precision
+
+    monkeypatch.setattr(auto_precision, "time_training_step", lambda spec, device, rounds=3: (1.0, 0.5))
+    monkeypatch.setenv("SOUNDACT_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "soundact-cache"))
+
+
 @pytest.fixture
 def fake_site(tmp_path, monkeypatch):
     """A folder on sys.path for fake distributions and their modules; registries re-scan around the test."""

@@ -65,7 +65,9 @@ def autocast_for(precision: str, device: str | torch.device = "cpu"):
 
 
 def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: int = 0,
-                 device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+                 device: str | torch.device = "cpu", history_steps: int | None = None) -> dict[str, torch.Tensor]:
+    """A batch of random observations (and actions) of the spec's shapes; ``history_steps``: with the history an
+    audio memory is unrolled over in training (its per-step features, states and a full mask)."""
     g = torch.Generator().manual_seed(seed)
     o, a = spec.observation, spec.action
     out = {"state": torch.randn(batch, o.n_obs_steps, o.state_dim, generator=g)}
@@ -76,6 +78,12 @@ def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: 
         out["audio"] = 0.1 * torch.randn(batch, o.audio_channels, o.audio_samples, generator=g)
     if with_action:
         out["action"] = torch.randn(batch, a.horizon, a.dim, generator=g)
+    if history_steps:
+        from ..memory.features import N_FEATURES
+
+        out["history"] = 0.3 * torch.randn(batch, history_steps, N_FEATURES, generator=g)
+        out["history_state"] = torch.randn(batch, history_steps, o.state_dim, generator=g)
+        out["history_mask"] = torch.ones(batch, history_steps, dtype=torch.bool)
     return {k: v.to(device) for k, v in out.items()}  # drawn on the CPU, so every device sees the same numbers
 
 

@@ -39,8 +39,9 @@ from ..data.windows import ObservationWindows
 from ..devices import usable_device
 from ..errors import TrainingError
 from ..policy import SoundActPolicy, prepare_for_cpu_training
-from ..precision import choose_precision
+from ..precision import PrecisionChoice, choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
+from .auto_precision import saved_precision, timed_choice
 from .run_folder import (
     METRICS_FILE,
     PLOT_FILE,
@@ -237,6 +238,12 @@ class Trainer:
                 torch.distributed.init_process_group(backend="gloo")
         # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
         choice = choose_precision(self.spec.training.precision, dev)
+        if choice.requested == "auto" and choice.bf16 and dev.type == "cpu":
+            saved = None if self.overwrite else saved_precision(self.run_dir / SPEC_FILE)
+            if saved is not None:  # a resume keeps what the run chose, whatever a new timing would say
+                choice = PrecisionChoice("auto", saved, "the run being resumed chose it")
+            elif not self.distributed:  # (ranks timing at once on one machine would time each other)
+                choice = timed_choice(self.spec, dev, choice)
         if self.rank == 0:
             log.info("%s", choice.describe())
             if self.progress:
