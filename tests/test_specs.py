@@ -8,8 +8,8 @@ import yaml
 from helpers import CPU_PROFILE, ROOT, SPECS
 from soundact.specs import SpecError, apply_profile, dump_spec, load_spec, read_yaml, resolve_spec
 
-TABLE_I = ["ours", "vision_only", "audio_only", "av_mono", "log_mel", "mag_phase_4ch",
-           "no_audio_aug", "background_aug", "spatial_aug", "ours_tokens"]
+SHIPPED = ["ours", "vision_only", "audio_only", "av_mono", "log_mel", "mag_phase_4ch",
+           "no_audio_aug", "background_aug", "spatial_aug", "ours_tokens", "ours_flow"]
 
 
 def write(tmp_path, data, name="spec.yaml"):
@@ -28,7 +28,7 @@ def problems(exc: SpecError) -> dict[str, str]:
 
 def test_every_shipped_spec_resolves_with_and_without_the_cpu_profile():
     files = sorted(SPECS.glob("*.yaml"))
-    assert {f.stem for f in files} == set(TABLE_I)
+    assert {f.stem for f in files} == set(SHIPPED)
     for f in files:
         assert load_spec(f).name == f.stem
         assert load_spec(f, profile=CPU_PROFILE).name == f"{f.stem}@cpu"

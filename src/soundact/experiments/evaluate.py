@@ -42,6 +42,12 @@ class EpisodeOutcome:
     hold_steps: int = 0
     sound_end_step: int | None = None
     first_in_view_step: int | None = None
+    # the side (left / right) the tip first moved FIRST_SIDE_M towards across the table; None if it never did.
+    # In the memory settings it says whether the policy chose the clock's side, apart from reaching it
+    first_side: str | None = None
+
+
+FIRST_SIDE_M = 0.05
 
 
 @dataclass
@@ -76,12 +82,13 @@ def _scenario_label(s) -> str:
     return str(getattr(s, "name", None) or getattr(s, "label", None) or s)
 
 
-def episode_outcome(env, scenario, info: dict, steps: int, first_in_view_step: int | None) -> EpisodeOutcome:
+def episode_outcome(env, scenario, info: dict, steps: int, first_in_view_step: int | None,
+                    first_side: str | None = None) -> EpisodeOutcome:
     """One episode's record from the env at its end (its final ``info``): the evaluation and a sim rig's run
     (``soundact run --rig sim.yaml``) write the same record."""
     return EpisodeOutcome(_scenario_label(scenario), int(scenario.seed), bool(info["success"]),
                           bool(info["precise_success"]), steps, *_where_it_ended(env, scenario),
-                          env.hold_steps, env.sound_end_step, first_in_view_step)
+                          env.hold_steps, env.sound_end_step, first_in_view_step, first_side)
 
 
 def save_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> None:
@@ -271,16 +278,19 @@ def evaluate(
             sound = [obs["audio"]] if frames is not None else []
             steps, done = 0, False
             in_view = 0 if info["clock_in_view"] else None
+            start_y, first_side = float(env.tip[1]), None
             while not done:
                 obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
                 steps += 1
                 done = terminated or truncated
                 if in_view is None and info["clock_in_view"]:
                     in_view = steps
+                if first_side is None and abs(float(env.tip[1]) - start_y) > FIRST_SIDE_M:
+                    first_side = "left" if env.tip[1] > start_y else "right"  # +y is the robot's left
                 if frames is not None:
                     frames.append(obs["image"])
                     sound.append(obs["audio"])
-            report.episodes.append(episode_outcome(env, sc, info, steps, in_view))
+            report.episodes.append(episode_outcome(env, sc, info, steps, in_view, first_side))
             if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)
