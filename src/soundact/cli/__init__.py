@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "components",
     "spec",
     "train",
+    "distill",
     "eval",
     "ablate",
     "demo",

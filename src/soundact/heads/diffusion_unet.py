@@ -100,11 +100,14 @@ class DiffusionUnetHead(UnetHead):
         num_inference_steps: int | None = None,
         reference: bool = False,
         prefix: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``reference=True`` runs the plain per-step UNet (the FiLM projections recomputed every step) that the
         default planned path is tested against. ``prefix`` [B, d, action_dim]: the first ``d`` actions are given
         (already committed, for real-time chunking): after every step they are put back at that step's noise level
-        (inpainting, with one fixed noise draw), and they come out exactly."""
+        (inpainting, with one fixed noise draw), and they come out exactly. ``noise`` [B, horizon, action_dim]: the
+        starting noise, instead of a draw (with a deterministic sampler the trajectory is then a function of it:
+        what distillation pairs with it)."""
         self._check_cond(cond)
         hold = self.check_prefix(prefix, cond.shape[0], cond.device)
         if num_inference_steps is not None and not 1 <= num_inference_steps <= self.params.num_train_timesteps:
@@ -116,7 +119,11 @@ class DiffusionUnetHead(UnetHead):
         # tables with them and compares them in Python, which on a GPU would wait for the queue ~6 times a step (94
         # times a DDIM-16 chunk, counted)
         sched = self.make_sampler(num_inference_steps, device="cpu")
-        x = randn((cond.shape[0], self.horizon, self.action_dim), generator, device) * sched.init_noise_sigma
+        shape = (cond.shape[0], self.horizon, self.action_dim)
+        if noise is not None and tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
+        start = randn(shape, generator, device) if noise is None else noise.to(device=device, dtype=torch.float32)
+        x = start * sched.init_noise_sigma
         noise = x.clone() if hold is not None else None
         timesteps = list(sched.timesteps)
         if reference:

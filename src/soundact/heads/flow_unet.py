@@ -55,10 +55,18 @@ class FlowUnetHead(UnetHead):
     def compute_loss(self, cond: torch.Tensor, actions: torch.Tensor,
                      generator: torch.Generator | None = None) -> torch.Tensor:
         self._check_actions(cond, actions)
-        device = actions.device
-        data = actions.float()
-        noise = randn(tuple(data.shape), generator, device)
-        t = sample_times(data.shape[0], self.params.time_sampling, self.params.u_shape, generator, device)
+        noise = randn(tuple(actions.shape), generator, actions.device)
+        return self.pair_loss(cond, noise, actions, generator)
+
+    def pair_loss(self, cond: torch.Tensor, noise: torch.Tensor, data: torch.Tensor,
+                  generator: torch.Generator | None = None) -> torch.Tensor:
+        """The flow-matching loss on given (noise, trajectory) pairs: independent draws in training, a teacher's
+        sample from that very noise in distillation (reflow: the coupled pairs make the paths straight)."""
+        self._check_actions(cond, data)
+        if noise.shape != data.shape:
+            raise ValueError(f"noise must have the trajectory's shape {list(data.shape)}, got {list(noise.shape)}")
+        data, noise = data.float(), noise.float()
+        t = sample_times(data.shape[0], self.params.time_sampling, self.params.u_shape, generator, data.device)
         x_t = (1 - t[:, None, None]) * noise + t[:, None, None] * data
         velocity = self.unet(x_t, t * TIME_SCALE, cond)
         return F.mse_loss(velocity.float(), data - noise)
@@ -74,7 +82,7 @@ class FlowUnetHead(UnetHead):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None,
                num_inference_steps: int | None = None, reference: bool = False,
-               prefix: torch.Tensor | None = None) -> torch.Tensor:
+               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """``num_inference_steps`` solver steps (default the params'). ``prefix`` [B, d, action_dim]: the first
         ``d`` actions are given (already committed): they are held on the path (inpainted) at every step and come
         out exactly. ``reference=True`` runs the plain UNet each evaluation (the FiLM projections recomputed), which
@@ -84,7 +92,10 @@ class FlowUnetHead(UnetHead):
         if not isinstance(steps, int) or not 1 <= steps <= MAX_FLOW_STEPS:
             raise ValueError(f"num_inference_steps must be an int in [1, {MAX_FLOW_STEPS}], got {steps!r}")
         device = cond.device
-        noise = randn((cond.shape[0], self.horizon, self.action_dim), generator, device)
+        shape = (cond.shape[0], self.horizon, self.action_dim)
+        if noise is not None and tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
+        noise = randn(shape, generator, device) if noise is None else noise.to(device=device, dtype=torch.float32)
         hold = self.check_prefix(prefix, cond.shape[0], device)
         times, edges = self.solver_times(steps)
         ctx, fp32, packed = self._loop_context(device)

@@ -143,9 +143,10 @@ class UnetHead(ActionHead):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None,  # pragma: no cover
                num_inference_steps: int | None = None, reference: bool = False,
-               prefix: torch.Tensor | None = None) -> torch.Tensor:
+               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Normalised trajectories ``[B, horizon, action_dim]``; ``prefix`` [B, d, action_dim] keeps given leading
-        actions exactly and samples the rest around them (real-time chunking)."""
+        actions exactly and samples the rest around them (real-time chunking); ``noise`` replaces the starting
+        draw."""
         raise NotImplementedError
 
     # -- checks ----------------------------------------------------------------------------------------

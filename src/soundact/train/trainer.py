@@ -42,6 +42,7 @@ from ..policy import SoundActPolicy, prepare_for_cpu_training
 from ..precision import PrecisionChoice, choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
 from .auto_precision import saved_precision, timed_choice
+from .distill import DistillationError, ReflowObjective, prepare_student, teacher_sampler_steps
 from .run_folder import (
     METRICS_FILE,
     PLOT_FILE,
@@ -203,13 +204,18 @@ class Trainer:
         log_every: int = 10,
         overwrite: bool = False,
         tensorboard: bool | None = None,
+        teacher: SoundActPolicy | None = None,
+        teacher_steps: int | None = None,
     ):
+        """``teacher`` (with ``teacher_steps``): distil that trained policy into ``spec`` instead of cloning the
+        dataset's actions (:mod:`.distill`): the student starts as the teacher and learns its samples."""
         if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
             raise TrainingError(f"max_steps must be an int >= 1 (or None for the spec's epochs), got {max_steps!r}")
         self.spec, self.data, self.run_dir = spec, data, Path(run_dir)
         self.device_name, self.max_steps, self.num_workers = device, max_steps, num_workers
         self.progress, self.log_every, self.overwrite = progress, log_every, overwrite
         self.tensorboard = tensorboard
+        self.teacher, self.teacher_steps = teacher, teacher_steps
         self.steps_done = 0
         self.last_loss = float("nan")
         self.last_val: float | None = None
@@ -270,7 +276,11 @@ class Trainer:
         self.policy = SoundActPolicy(spec)
         if self.policy.memory is not None:  # each window then carries the history the memory is unrolled over
             self.dataset.attach_memory(self.policy.memory)
-        fit_normalizer(self.policy, self.dataset)  # on the training episodes only
+        if self.teacher is not None:
+            prepare_student(self.policy, self.teacher, str(self.run_dir))  # its weights and normaliser
+            self.teacher.to(dev)
+        else:
+            fit_normalizer(self.policy, self.dataset)  # on the training episodes only
         self.policy.to(dev)
         if dev.type == "cpu" and prepare_for_cpu_training(self.policy, self.use_bf16):
             log.info("ResNet encoders laid out channels-last for fp32 training on this CPU")
@@ -311,7 +321,12 @@ class Trainer:
             (self.run_dir / SPEC_FILE).write_text(dump_spec(spec))
 
         self.model: torch.nn.Module = self.policy  # the DDP wrapper under torchrun
-        if self.distributed:
+        if self.teacher is not None:
+            if self.distributed:
+                raise DistillationError("distillation runs in one process: run soundact distill without torchrun")
+            self.model = ReflowObjective(self.policy, self.teacher, teacher_sampler_steps(self.teacher.head,
+                                                                                            self.teacher_steps))
+        elif self.distributed:
             self.model = torch.nn.parallel.DistributedDataParallel(
                 self.policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
             )
