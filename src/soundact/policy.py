@@ -228,6 +228,14 @@ class SoundActPolicy(nn.Module):
             from .heads.unet_head import UnetHead
 
             assert isinstance(self.head, UnetHead)  # what takes_prefix says
+            a = self.spec.action
+            if not torch.is_tensor(prefix) or prefix.dim() != 3 or prefix.shape[0] != cond.shape[0] \
+                    or prefix.shape[2] != a.dim or not 0 <= prefix.shape[1] < a.horizon:
+                got = list(prefix.shape) if torch.is_tensor(prefix) else type(prefix).__name__
+                raise ObservationError(f"prefix (the committed actions): expected [batch={cond.shape[0]}, d, "
+                                       f"{a.dim}] with 0 <= d < horizon ({a.horizon}), got {got}")
+            if not all_finite(prefix):
+                raise ObservationError("prefix (the committed actions) contains NaN or Inf values")
             held = self.normalizer.normalize("action", prefix.to(cond.device).float())
             actions = self.head.sample(cond, generator=generator, prefix=held)
         return self.normalizer.unnormalize("action", actions.float())

@@ -215,7 +215,9 @@ class Trainer:
         self.device_name, self.max_steps, self.num_workers = device, max_steps, num_workers
         self.progress, self.log_every, self.overwrite = progress, log_every, overwrite
         self.tensorboard = tensorboard
-        self.teacher, self.teacher_steps = teacher, teacher_steps
+        self.teacher = teacher
+        # checked now, before anything is written: a refused distillation leaves no run folder behind
+        self.teacher_steps = None if teacher is None else teacher_sampler_steps(teacher.head, teacher_steps)
         self.steps_done = 0
         self.last_loss = float("nan")
         self.last_val: float | None = None
@@ -324,8 +326,8 @@ class Trainer:
         if self.teacher is not None:
             if self.distributed:
                 raise DistillationError("distillation runs in one process: run soundact distill without torchrun")
-            self.model = ReflowObjective(self.policy, self.teacher, teacher_sampler_steps(self.teacher.head,
-                                                                                            self.teacher_steps))
+            assert self.teacher_steps is not None  # set with the teacher
+            self.model = ReflowObjective(self.policy, self.teacher, self.teacher_steps)
         elif self.distributed:
             self.model = torch.nn.parallel.DistributedDataParallel(
                 self.policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
