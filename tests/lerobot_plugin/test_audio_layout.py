@@ -9,12 +9,12 @@ import shutil
 import numpy as np
 import pytest
 import torch
-
 from lerobot_policy_soundact.audio_windows import AudioWindows
 from lerobot_policy_soundact.batch import soundact_batch
 from lerobot_policy_soundact.dataset_audio import audio_layout, check_audio
 from lerobot_policy_soundact.dataset_frames import FrameTable
 from lerobot_policy_soundact.spec_mapping import PluginConfigError
+
 from soundact.data.windows import ObservationWindows
 
 

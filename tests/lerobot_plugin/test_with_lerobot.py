@@ -17,11 +17,11 @@ pytest.importorskip("lerobot.policies.factory", reason="LeRobot is installed wit
 from lerobot.datasets.factory import resolve_delta_timestamps  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors  # noqa: E402
-
 from lerobot_policy_soundact.batch import soundact_batch  # noqa: E402
 from lerobot_policy_soundact.configuration_soundact import SoundActConfig  # noqa: E402
 from lerobot_policy_soundact.modeling_soundact import SoundActPolicy  # noqa: E402
 from lerobot_policy_soundact.spec_mapping import PluginConfigError  # noqa: E402
+
 from soundact.data.windows import ObservationWindows  # noqa: E402
 
 OVERLAYS = ["cpu", "tiny"]
