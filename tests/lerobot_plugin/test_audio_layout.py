@@ -9,12 +9,12 @@ import shutil
 import numpy as np
 import pytest
 import torch
+
 from lerobot_policy_soundact.audio_windows import AudioWindows
-from lerobot_policy_soundact.batch import soundact_batch
+from lerobot_policy_soundact.batch import policy_images, soundact_batch
 from lerobot_policy_soundact.dataset_audio import audio_layout, check_audio
 from lerobot_policy_soundact.dataset_frames import FrameTable
 from lerobot_policy_soundact.spec_mapping import PluginConfigError
-
 from soundact.data.windows import ObservationWindows
 
 
@@ -63,6 +63,8 @@ def test_a_left_only_tone_arrives_on_the_left_only_bit_exact(exported, spec, rat
         assert torch.equal(got["audio"][0], want["audio"]), f"episode {e} step {t}: audio differs"
         assert torch.count_nonzero(got["audio"][0, 1]) == 0, f"episode {e} step {t}: sound leaked into the right"
         assert torch.equal(got["image"][0], want["image"]), f"episode {e} step {t}: image differs"
+        as_u8 = policy_images(frames_u8.permute(0, 3, 1, 2)[None], spec.observation.image_size, "k", 2)
+        assert torch.equal(as_u8[0], want["image"]), f"episode {e} step {t}: uint8 frames give other images"
         heard += int(torch.count_nonzero(got["audio"][0, 0]) > 0)
         if rate == spec.observation.audio_rate:
             a0 = int(store.audio_episode_ends[e - 1]) if e else 0

@@ -6,9 +6,9 @@ import subprocess
 import sys
 
 import pytest
-from lerobot_policy_soundact import spec_mapping as sm
 
 from helpers import SPECS
+from lerobot_policy_soundact import spec_mapping as sm
 from soundact.specs import dump_spec, load_spec
 
 FEATURES_IN = {"observation.images.wrist": {"type": "VISUAL", "shape": [3, 24, 24]},

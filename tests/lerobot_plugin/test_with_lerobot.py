@@ -17,11 +17,11 @@ pytest.importorskip("lerobot.policies.factory", reason="LeRobot is installed wit
 from lerobot.datasets.factory import resolve_delta_timestamps  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
 from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors  # noqa: E402
+
 from lerobot_policy_soundact.batch import soundact_batch  # noqa: E402
 from lerobot_policy_soundact.configuration_soundact import SoundActConfig  # noqa: E402
 from lerobot_policy_soundact.modeling_soundact import SoundActPolicy  # noqa: E402
 from lerobot_policy_soundact.spec_mapping import PluginConfigError  # noqa: E402
-
 from soundact.data.windows import ObservationWindows  # noqa: E402
 
 OVERLAYS = ["cpu", "tiny"]
@@ -151,8 +151,8 @@ def test_held_steps_leave_the_loss(exported):
     firsts = [i for i in range(len(ds)) if int(ds[i]["frame_index"]) < 3]
     batch = pre(torch.utils.data.default_collate([ds[i] for i in firsts[:4]]))
     loss, info = policy.forward(batch)
-    assert info == {"targets": 0} and float(loss) == 0.0
+    assert info == {"targets": 0} and float(loss.detach()) == 0.0
     loss.backward()  # still connected to the parameters
     mixed = pre(torch.utils.data.default_collate([ds[i] for i in (firsts[0], 5, 6)]))
     assert policy.forward(mixed)[1] == {"targets": 2}
-    assert np.isfinite(float(policy.forward(mixed)[0]))
+    assert np.isfinite(float(policy.forward(mixed)[0].detach()))
