@@ -8,7 +8,8 @@ it:
 - ``async+rtc``: the same delay, the chunk sampled with the committed actions held (real-time chunking).
 For each: the success rate, and the jerk at the chunk seams. The executed actions are per-step translations, so
 the jerk at step t is the second difference ``a[t] - 2 a[t-1] + a[t-2]`` (m per step^3, scaled here to mm). A seam
-is the first step a chunk is used from; its jerk is the larger of steps t and t+1. Reported: the median and the
+is the first step a chunk is used from, and with real-time chunking also the first step after its committed prefix
+(where its own sampling takes over); its jerk is the larger of steps t and t+1. Reported: the median and the
 largest seam jerk over all episodes, and the largest jerk away from seams, for scale. The table is printed and
 written to docs/results/real-time-chunking.md with the CPU.
 
@@ -56,7 +57,12 @@ class Recorder:
 
     def _finish(self):
         if getattr(self, "actions", None):
-            seams = sorted({r.used_from_step for r in self.runner.records if r.used_from_step})
+            # where a plan meets another: the step a chunk is used from, and with real-time chunking also the step
+            # after its committed prefix (where its own sampling takes over from what it was given)
+            seams = {r.used_from_step for r in self.runner.records if r.used_from_step}
+            seams |= {r.requested_at_step + r.committed_steps for r in self.runner.records
+                      if r.used_from_step and r.committed_steps}
+            seams = sorted(seams)
             self.episodes.append((np.stack(self.actions), seams))
             self.actions = []
 
@@ -83,6 +89,8 @@ def main() -> None:
     ap.add_argument("--fresh", type=int, default=40, help="fresh in-distribution episodes after the ten fixed "
                     "ones (those of `soundact ablate` for training seed 0)")
     ap.add_argument("--delay-steps", type=int, default=4)
+    ap.add_argument("--runners", nargs="+", default=["sync", "async", "async+rtc"],
+                    choices=["sync", "async", "async+rtc"], help="which to run (the ratio column needs sync)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
 
@@ -90,7 +98,7 @@ def main() -> None:
     setting = "in_distribution"
     scenarios = scenario_set(setting) + fresh_scenarios(args.fresh, 0)
     rows = []
-    for name in ("sync", "async", "async+rtc"):
+    for name in args.runners:
         if name == "sync":
             runner = PolicyRunner(policy, audio_rate=FS)
         else:
@@ -108,7 +116,7 @@ def main() -> None:
         rows.append((name, k, n, lo, hi, float(np.median(seams)), float(seams.max()), float(elsewhere.max())))
         print(rows[-1], flush=True)
 
-    sync_max = rows[0][6]
+    sync_max = next((r[6] for r in rows if r[0] == "sync"), float("nan"))
     lines = [
         "# Real-time chunking: seams and success with a delayed chunk",
         "",
