@@ -128,7 +128,8 @@ def test_the_runner_carries_the_state_across_chunks_and_resets_it(tmp_path):
             loud = stereo_tone(0.05, 0.6, 0.1)
             for _ in range(6):
                 runner.select_action({"image": np.zeros((40, 40, 3), np.uint8), "state": state, "audio": loud})
-            assert runner.memory_state[0, 0] == 1.0 and runner.chunks_predicted >= 2
+            heard = policy.memory.estimate(runner.memory_state)[0]
+            assert heard[0, 0] == 1.0 and runner.memory_state[0, 0] > 0 and runner.chunks_predicted >= 2
             runner.reset()
             assert torch.equal(runner.memory_state, policy.memory.initial_state(1))
         finally:
