@@ -36,11 +36,12 @@ def _bf16_gemm_as_the_flags_say(monkeypatch):
 def _training_step_timing_faked(monkeypatch, tmp_path_factory):
     """``precision: auto`` also times the spec's training step where bf16 is native (train/auto_precision.py): a
     test must not depend on this machine's timing, so it is faked to "bf16 twice as fast" (what the flags say)
-    and cached in a folder of the session's own. tests/test_auto_precision.py fakes it otherwise and runs it."""
+    and cached in a folder of the test's own. tests/test_auto_precision.py fakes it otherwise and runs it."""
     from soundact.train import auto_precision
 
     monkeypatch.setattr(auto_precision, "time_training_step", lambda spec, device, rounds=3: (1.0, 0.5))
-    monkeypatch.setenv("SOUNDACT_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "soundact-cache"))
+    # a cache of each test's own: a timing one test fakes must not decide another's precision
+    monkeypatch.setenv("SOUNDACT_CACHE_DIR", str(tmp_path_factory.mktemp("soundact-cache")))
 
 
 @pytest.fixture

@@ -71,7 +71,7 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
     from helpers import TINY
     from soundact.benchmark import policy_bench
     from soundact.benchmark.floors import MachineFloors
-    from soundact.heads import diffusion_unet
+    from soundact.heads import unet_head
     from soundact.policy import SoundActPolicy
     from soundact.specs import load_spec
 
@@ -79,7 +79,7 @@ def test_a_compiled_head_row_compiles_at_its_precision_before_timing(monkeypatch
 
     def compile_for_inference(self, device, precision=None):
         calls.append((str(device), precision))
-        self.head._compiled_step = diffusion_unet._planned_step  # "compiled": the eager step, for speed
+        self.head._compiled_step = unet_head._planned_step  # "compiled": the eager step, for speed
         return 0.0
 
     monkeypatch.setattr(SoundActPolicy, "compile_for_inference", compile_for_inference)

@@ -68,7 +68,7 @@ def test_a_failing_compiler_falls_back_to_eager_with_one_warning(monkeypatch, ca
     head = _head()
     cond = torch.randn(1, 5)
     eager = head.sample(cond, _gen(0))
-    with caplog.at_level(logging.WARNING, logger="soundact.heads.diffusion_unet"):
+    with caplog.at_level(logging.WARNING, logger="soundact.heads.unet_head"):
         head.compile_denoiser()
         after = head.sample(cond, _gen(0))
     warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
@@ -87,7 +87,7 @@ def test_a_real_error_is_not_blamed_on_the_compiler(monkeypatch, caplog):
     head = _head()
     head.compile_denoiser(warmup_batch=None)
     plan = head.unet.plan(head.make_sampler().timesteps, torch.randn(1, 5))[0]
-    with caplog.at_level(logging.WARNING, logger="soundact.heads.diffusion_unet"), \
+    with caplog.at_level(logging.WARNING, logger="soundact.heads.unet_head"), \
             pytest.raises(ValueError, match=r"expected x of shape \[B, T, 2\]"):
         head._denoise(torch.randn(1, 8, 3), plan)
     assert head.is_compiled
@@ -142,10 +142,10 @@ def _bf16_sample(head: DiffusionUnetHead, cond: torch.Tensor) -> torch.Tensor:
 @pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler (the fallback is tested above)")
 def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monkeypatch):
     """Stated tolerances: compiled against eager on the same bf16 copies 2e-2, against fp32 0.05 (actions in [-1, 1])."""
-    from soundact.heads import cpu_weights, diffusion_unet
+    from soundact.heads import cpu_weights, unet_head
 
     monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", 0)  # every layer of the small UNet takes the bf16 path
-    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: True)
+    monkeypatch.setattr(unet_head, "_cpu_has_native_bf16", lambda: True)
     head = _head()
     cond = torch.randn(1, 5)
     fp32 = head.sample(cond, _gen(0))

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 import soundact.heads.cpu_weights as cpu_weights
-import soundact.heads.diffusion_unet as diffusion_unet
+import soundact.heads.unet_head as unet_head
 from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d, packed_weights
 from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
 
@@ -216,7 +216,7 @@ def _fp32_and_under_autocast(head: DiffusionUnetHead, autocast: bool = True, cpu
 @pytest.mark.parametrize("native", [True, False])
 def test_the_head_uses_bf16_weights_only_where_bf16_is_native(pack_everything, monkeypatch, native):
     """Trajectory tolerance stated: 0.05 absolute on actions normalised to [-1, 1], after every step's rounding."""
-    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: native)
+    monkeypatch.setattr(unet_head, "_cpu_has_native_bf16", lambda: native)
     head = _head()
     reference, fast = _fp32_and_under_autocast(head)
     if native:
@@ -228,7 +228,7 @@ def test_the_head_uses_bf16_weights_only_where_bf16_is_native(pack_everything, m
 
 
 def test_the_head_switch_turns_the_fast_path_off(pack_everything, monkeypatch):
-    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: True)
+    monkeypatch.setattr(unet_head, "_cpu_has_native_bf16", lambda: True)
     head = _head()
     reference, out = _fp32_and_under_autocast(head, cpu_weights="fp32")
     assert torch.equal(out, reference) and _packed_layers(head) == 0
@@ -237,7 +237,7 @@ def test_the_head_switch_turns_the_fast_path_off(pack_everything, monkeypatch):
 @pytest.mark.parametrize("autocast", [False, True])
 def test_the_head_on_int8_weights_when_asked(pack_everything, monkeypatch, autocast):
     """Opt-in on any CPU, under autocast or not. Trajectory tolerance stated: 0.1 absolute on actions in [-1, 1]."""
-    monkeypatch.setattr(diffusion_unet, "_cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr(unet_head, "_cpu_has_native_bf16", lambda: False)
     head = _head()
     reference, out = _fp32_and_under_autocast(head, autocast, cpu_weights="int8")
     assert _packed_layers(head, "int8") > 0 and _packed_layers(head, "bf16") == 0

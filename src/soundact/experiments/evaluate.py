@@ -50,6 +50,23 @@ class EpisodeOutcome:
 FIRST_SIDE_M = 0.05
 
 
+class EpisodeWatch:
+    """What an episode's record notes along the way, for the evaluation and a sim rig alike: the first step the
+    clock is in the camera's view, and the side the tip first moved ``FIRST_SIDE_M`` towards (+y is the left)."""
+
+    def __init__(self, env, info: dict):
+        self.start_y = float(env.tip[1])
+        self.first_in_view_step: int | None = 0 if info["clock_in_view"] else None
+        self.first_side: str | None = None
+
+    def step(self, env, info: dict, steps: int) -> None:
+        if self.first_in_view_step is None and info["clock_in_view"]:
+            self.first_in_view_step = steps
+        y = float(env.tip[1])
+        if self.first_side is None and abs(y - self.start_y) > FIRST_SIDE_M:
+            self.first_side = "left" if y > self.start_y else "right"
+
+
 @dataclass
 class EvalReport:
     setting: str
@@ -277,20 +294,16 @@ def evaluate(
             frames = [obs["image"]] if (video and i == 0) else None
             sound = [obs["audio"]] if frames is not None else []
             steps, done = 0, False
-            in_view = 0 if info["clock_in_view"] else None
-            start_y, first_side = float(env.tip[1]), None
+            watch = EpisodeWatch(env, info)
             while not done:
                 obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
                 steps += 1
                 done = terminated or truncated
-                if in_view is None and info["clock_in_view"]:
-                    in_view = steps
-                if first_side is None and abs(float(env.tip[1]) - start_y) > FIRST_SIDE_M:
-                    first_side = "left" if env.tip[1] > start_y else "right"  # +y is the robot's left
+                watch.step(env, info, steps)
                 if frames is not None:
                     frames.append(obs["image"])
                     sound.append(obs["audio"])
-            report.episodes.append(episode_outcome(env, sc, info, steps, in_view, first_side))
+            report.episodes.append(episode_outcome(env, sc, info, steps, watch.first_in_view_step, watch.first_side))
             if frames is not None and video:  # (frames are kept only with a video path)
                 written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
                 log.info("episode video: %s", written)

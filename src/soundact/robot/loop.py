@@ -216,8 +216,9 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
             outcome: dict[str, Any] = {"episode": i, "steps": steps}
             if dev.sim is not None:
                 assert report is not None  # a sim rig's run has its report
+                watch = dev.sim.watch
                 record = episode_outcome(dev.sim.env, plan.scenario(i), dev.sim.info, steps,
-                                         dev.sim.first_in_view_step)
+                                         watch.first_in_view_step, watch.first_side)
                 outcome.update(scenario=record.scenario, seed=record.seed, success=record.success,
                                precise_success=record.precise_success)
                 report.episodes.append(record)

@@ -9,6 +9,7 @@ With no latencies the live streams then give the policy exactly what ``evaluate`
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 
@@ -33,12 +34,14 @@ class SimArm:
         self.info: dict = {}
         self.steps = 0
         self.stops = 0
-        self.first_in_view_step: int | None = None
+        self.watch: Any = None  # the episode's EpisodeWatch (the evaluation's own notes), from begin()
 
     def begin(self, scenario) -> None:
         obs, self.info = self.env.reset(seed=scenario.seed, options={"scenario": scenario})
         self.done, self.steps = False, 0
-        self.first_in_view_step = 0 if self.info["clock_in_view"] else None
+        from ..experiments.evaluate import EpisodeWatch  # (here: the evaluation imports the simulator)
+
+        self.watch = EpisodeWatch(self.env, self.info)
         self._t = self.clock.now()
         self._publish(obs)
 
@@ -56,8 +59,7 @@ class SimArm:
             return  # the episode is over; the loop notices at its next check
         obs, _, terminated, truncated, self.info = self.env.step(np.asarray(translation, np.float32))
         self.steps += 1
-        if self.first_in_view_step is None and self.info["clock_in_view"]:
-            self.first_in_view_step = self.steps
+        self.watch.step(self.env, self.info, self.steps)
         self.done = bool(terminated or truncated)
         self._t += self.period  # this observation is what the next control step sees
         self._publish(obs)

@@ -1,0 +1,118 @@
+name: ours_flow
+description: Stereo audio-visual, flow-matching head (beyond the paper)
+width: 768
+observation:
+  n_obs_steps: 2
+  image_size: 224
+  audio_rate: 16000
+  audio_seconds: 2.0
+  audio_channels: 2
+  state_dim: 4
+  control_rate: 20.0
+action:
+  dim: 3
+  horizon: 16
+  n_action_steps: 8
+audio_encoder:
+  name: stft_magnitude
+  params:
+    backbone:
+      channels:
+      - 64
+      - 128
+      - 256
+      - 512
+      norm: group
+      groups: 8
+      stem_width: null
+    mlp_hidden: 512
+    input_pool:
+    - 1
+    - 1
+    stft:
+      n_fft: 512
+      win_length: 400
+      hop_length: 160
+      compression: log1p
+vision_encoder:
+  name: clip_vit
+  params:
+    backend: timm
+    architecture: vit_base_patch16_clip_224
+    weights: null
+    quick_gelu: false
+    freeze: false
+fusion:
+  name: paper_attention
+  params:
+    depth: 1
+    heads: 8
+    ff_mult: 4
+    dropout: 0.0
+    activation: relu
+head:
+  name: flow_unet
+  params:
+    down_dims:
+    - 256
+    - 512
+    - 1024
+    kernel_size: 5
+    n_groups: 8
+    step_embed_dim: 128
+    num_inference_steps: 2
+    solver: euler
+    time_sampling: u_shaped
+    u_shape: 4.0
+    clip_sample: true
+augmentations:
+- name: spatial_noise
+  params:
+    p: 0.5
+    level: snr_db
+    level_range:
+    - -5.0
+    - 15.0
+    snr_floor_db: -50.0
+    noise:
+      kind: synth
+      folder: null
+      categories: null
+      synth_kinds:
+      - tone
+      - beep
+      - babble
+      - clicks
+      - chords
+      synth_bank: 256
+      synth_bank_seconds: 4.0
+      normalize: rms
+      cache_mb: 256.0
+    mode: complementary
+- name: random_crop
+  params:
+    scale: 0.95
+    same_for_frames: true
+- name: color_jitter
+  params:
+    brightness: 0.3
+    contrast: 0.4
+    saturation: 0.5
+    hue: 0.08
+training:
+  batch_size: 64
+  epochs: 50
+  lr: 0.0001
+  betas:
+  - 0.95
+  - 0.999
+  weight_decay: 1.0e-06
+  warmup_steps: 500
+  grad_clip: 1.0
+  ema_power: 0.75
+  ema_max_decay: 0.9999
+  precision: auto
+  seed: 0
+  checkpoint_every: 500
+  val_episodes: auto
+  val_every: 100
