@@ -77,6 +77,8 @@ class Recorder:
             per_step[2:] = jerk
             seam_steps = set()
             for s in seams:
+                if s >= len(actions):
+                    continue  # a junction the episode ended before
                 seam_steps |= {s, s + 1}
                 at_seams.append(per_step[s:s + 2].max() if s + 1 < len(actions) else per_step[s])
             elsewhere += [per_step[t] for t in range(2, len(actions)) if t not in seam_steps]
