@@ -4,8 +4,7 @@ One item per step t of every selected episode (as the paper, after Diffusion Pol
 steps of an episode's held start (its info's ``hold_steps``: the memory settings hold the arm still while the
 alarm rings, and their recorded "stay" is the env's, not a demonstration). Those steps' observations stay in the
 later items' windows and memory history; they are not targets, because while the alarm is heard the expert of an
-ordinary episode moves, and a policy trained on both would learn to stand still at the sound half the time:
-trained with them, ``ours+bearing_latch@cpu`` barely moved in distribution (SR 0.00 on the ten fixed episodes).
+ordinary episode moves, and a policy trained on both learns to stand still at the sound (docs/memory.md).
 
 - ``image``: the ``n_obs_steps`` frames ending at t, resized to ``image_size``; float32 [T, 3, H, W] in
   [0, 1] (or uint8 0..255 with ``image_dtype="uint8"``, a quarter of the bytes through a DataLoader).

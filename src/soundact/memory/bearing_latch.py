@@ -4,8 +4,7 @@ Every step whose band level is above ``threshold_db`` adds its cues to the estim
 the inter-channel level difference (ILD), the GCC-PHAT delay, their coherence, the level, and where the arm was at
 that moment. Each step counts with its band power above the threshold times its coherence, so the direct sound's
 loud, coherent frames decide the estimate and the room's reverberant tail, 20-30 dB quieter and diffuse, barely
-moves it. (An earlier version smoothed towards the newest heard steps; those are the tail, and on the simulator's
-held episodes its latched ILD told the side in about half of them, against 97 % for the power-weighted mean.)
+moves it. (Smoothing towards the newest heard steps would latch the tail: the last steps above the threshold.)
 Older steps lose weight with a half-life of ``half_life_s``, against newer ones only: silence alone changes
 nothing. When the sound is gone the memory keeps the estimate and counts the time since.
 

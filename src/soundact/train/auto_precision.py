@@ -1,8 +1,8 @@
 """``precision: auto`` for training on a CPU: decided by timing the spec's own training step here, not by a flag.
 
-A CPU with native bf16 (AMX, AVX512-BF16) does not always train faster in bf16: on an AMD EPYC with AVX512-BF16
-the CPU profile's step was 1.25x faster in fp32, while bf16 GEMMs alone ran 4x faster (the profile's small
-convolutions and its normalisation and elementwise work gain nothing and pay for the casts). So where the flags say
+A CPU with native bf16 (AMX, AVX512-BF16) does not always train faster in bf16: a small spec's convolutions,
+normalisations and elementwise work gain nothing from bf16 and pay for the casts, so a whole step can be slower
+even where bf16 GEMMs alone are several times faster (docs/training.md has the measurements). So where the flags say
 bf16 is native, ``auto`` times the spec's own optimizer step (:func:`soundact.train.step.optimizer_step`, random
 weights and a random batch of the spec's size) in both precisions, in turn, and takes bf16 only where it is faster
 by more than :data:`NOISE`; fp32 otherwise, since it gives the same numbers on every machine. On a GPU, and where bf16
@@ -32,7 +32,7 @@ from ..specs import PolicySpec
 
 log = logging.getLogger(__name__)
 
-NOISE = 0.05  # bf16 must be this much faster; twice the spread of interleaved step timings on a quiet 2-core VM
+NOISE = 0.05  # bf16 must be this much faster: above the spread of a few interleaved step timings
 ROUNDS = 3
 CACHE_FILE = "precision.json"
 
