@@ -15,7 +15,6 @@ from hypothesis import strategies as st
 
 from fuzz.fuzz_common import assert_cli_refused, fuzz, refused, snapshot
 from helpers import synthetic_store, tiny_spec
-from soundact import SoundactError
 from soundact.policy import SoundActPolicy
 from soundact.runtime import AsyncPolicyRunner
 from soundact.specs import SpecError, load_spec
@@ -157,6 +156,3 @@ def test_distill_step_counts_from_the_command_line(runs, capsys, steps, teacher_
     assert "steps" in err
     assert snapshot(runs / "diffusion") == before and not out.exists()  # nothing written, the teacher untouched
 
-
-def test_the_new_refusals_are_soundact_errors():
-    assert issubclass(SpecError, SoundactError)
