@@ -35,8 +35,9 @@ def held_loss(policy, batch, draws: int = 4) -> float:
     return sum(out) / len(out)
 
 
-def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3) -> tuple[float, float]:
-    """The held loss before and after ``steps`` Adam steps on the fixed batch (augmentations on while training)."""
+def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3, keep: bool = False) -> tuple:
+    """The held loss before and after ``steps`` Adam steps on the fixed batch (augmentations on while training);
+    with ``keep``, the fitted policy and the batch too."""
     torch.manual_seed(seed)
     batch, windows = fixed_batch(store, spec)
     policy = SoundActPolicy(spec)
@@ -49,4 +50,5 @@ def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3) -> tuple[
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-    return before, held_loss(policy, batch)
+    after = held_loss(policy, batch)
+    return (before, after, policy, batch) if keep else (before, after)

@@ -16,12 +16,23 @@ from soundact.data.store import EpisodeStore
 from soundact.data.windows import ObservationWindows
 from soundact.policy import SoundActPolicy
 
+_STILL: dict = {}  # (store, observation, action, silent) -> (obs with actions, sides): each probe reads the same
 
-def still_windows(store: EpisodeStore, spec) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-    """Observations of every step from the clock's onset until the expert's reaction ends, and their side
-    (1: left). At those steps the arm is still at its start pose and the clock is out of view."""
-    windows = ObservationWindows(store, spec.observation, spec.action, in_memory=True,
-                                 silent_audio=spec.audio_encoder is None)
+
+def still_windows(store: EpisodeStore, spec, keys=("image", "state", "audio")) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """Observations (``keys``; "action" for the expert's chunk) of every step from the clock's onset until the
+    expert's reaction ends, and their side (1: left). At those steps the arm is still at its start pose and the
+    clock is out of view."""
+    silent = spec.audio_encoder is None
+    key = (str(store.path), spec.observation.model_dump_json(), spec.action.model_dump_json(), silent)
+    if key not in _STILL:
+        _STILL[key] = _still_windows(store, spec, silent)
+    obs, sides = _STILL[key]
+    return {k: v for k, v in obs.items() if k in keys}, sides
+
+
+def _still_windows(store: EpisodeStore, spec, silent: bool) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    windows = ObservationWindows(store, spec.observation, spec.action, in_memory=True, silent_audio=silent)
     where = {windows.index(i): i for i in range(len(windows))}
     items, sides = [], []
     for e in range(store.num_episodes):
@@ -32,7 +43,7 @@ def still_windows(store: EpisodeStore, spec) -> tuple[dict[str, torch.Tensor], t
                 items.append(where[(e, t)])
                 sides.append(info["clock_side"] == "left")
     batch = [windows[i] for i in items]
-    obs = {k: torch.stack([b[k] for b in batch]) for k in ("image", "state", "audio") if k in batch[0]}
+    obs = {k: torch.stack([b[k] for b in batch]) for k in ("image", "state", "audio", "action") if k in batch[0]}
     return obs, torch.tensor(sides, dtype=torch.float32)
 
 
@@ -76,3 +87,4 @@ def side_probe(spec, train_store, test_store, *, seed: int, steps: int = 100, lr
             out[name] = balanced_accuracy(readout(policy.encode(change(test_obs))[:, :width]).squeeze(1), test_left)
     out["items"] = (n, len(test_left))
     return out
+
