@@ -51,9 +51,9 @@ def policy(demos):
     return policy
 
 
-def run(policy, scenario, swap: bool = False) -> tuple[np.ndarray, list[tuple[int, float, float]]]:
-    """One episode of STEPS steps: the tip's end point, and per step (step, the window's ILD in dB, the clock's
-    lateral offset from the microphones in m) for every window the encoder was given."""
+def run(policy, scenario, swap: bool = False) -> tuple[np.ndarray, list[tuple[int, float, float]], int]:
+    """One episode of STEPS steps: the tip's end point; per step (step, the window's ILD in dB, the clock's
+    lateral offset from the microphones in m) for every window the encoder was given; the clock's onset step."""
     env = RingOffEnv(setting="in_distribution", image_size=32)
     runner = PolicyRunner(policy, audio_rate=FS, n_action_steps=1)
     heard: list[torch.Tensor] = []
@@ -89,7 +89,7 @@ def episodes(policy):
 
 def test_in_closed_loop_the_policy_hears_the_clocks_side(episodes):
     agree = counted = 0
-    for scenario, (_, windows, onset), _ in episodes:
+    for _, (_, windows, onset), _ in episodes:
         for step, ild, offset in windows:
             if onset + 10 <= step <= onset + 30 and abs(offset) > 0.10:
                 counted += 1
