@@ -9,7 +9,7 @@ side) for 30 steps each, at 32 px.
 
 - Every window the encoder is given between 0.5 s and 1.5 s after the clock's first beep, while the clock is more
   than 10 cm to the side of the microphones, is louder on the clock's side (broadband ILD sign), and its newest
-  50 ms is not digital silence (the room tone alone is 5e-4 RMS). A runner that passes one channel twice, keeps a
+  50 ms are new (not the last window's). A runner that passes one channel twice, keeps a
   stale or empty buffer, or swaps the channels fails this.
 - The same episodes with the microphones swapped before the runner (everything else, the runner's sampling noise
   included, the same) end with the arm elsewhere: the executed actions depend on what is heard. A policy that
@@ -40,8 +40,7 @@ STEPS = 30
 SCENARIO_SEEDS = range(600, 604)  # none of them in the claims suite's demonstrations (0-39, 500-519)
 WINDOW_AGREE_MIN = 0.95
 APART_MIN = 1e-4  # m
-NEWEST = 800  # samples: the window's last 50 ms at 16 kHz
-NEWEST_RMS_MIN = 1e-4  # the room tone alone is 5e-4 RMS, between beeps too; a stale buffer ends in zeros
+NEWEST = 800  # samples: the window's last 50 ms at 16 kHz, one control step
 
 
 @pytest.fixture(scope="module")
@@ -56,13 +55,14 @@ def policy(demos):
 
 def run(policy, scenario, swap: bool = False) -> tuple[np.ndarray, list[tuple[int, float, float]], int]:
     """One episode of STEPS steps: the tip's end point; per step (step, the window's ILD in dB, the clock's
-    lateral offset from the microphones in m, the RMS of the window's newest 50 ms) for every window the encoder
-    was given; the clock's onset step."""
+    lateral offset from the microphones in m, whether the window's newest 50 ms differ from the last window's) for
+    every window the encoder was given; the clock's onset step."""
     env = RingOffEnv(setting="in_distribution", image_size=32)
     runner = PolicyRunner(policy, audio_rate=FS, n_action_steps=1)
     heard: list[torch.Tensor] = []
     hook = policy.audio.register_forward_pre_hook(lambda module, args: heard.append(args[0].detach().double()))
     windows = []
+    previous = None
     try:
         obs, _ = env.reset(seed=scenario.seed, options={"scenario": scenario})
         runner.reset()
@@ -73,8 +73,10 @@ def run(policy, scenario, swap: bool = False) -> tuple[np.ndarray, list[tuple[in
             action = runner.select_action(obs)
             window = heard[-1][0]
             power = window.pow(2).mean(-1)
-            newest = float(window[:, -NEWEST:].pow(2).mean().sqrt())  # the last control step's audio
-            windows.append((step, float(10 * torch.log10(power[0] / power[1])), offset, newest))
+            newest = window[:, -NEWEST:]  # the last control step's audio: new at every step
+            fresh = previous is None or not torch.equal(newest, previous)
+            previous = newest
+            windows.append((step, float(10 * torch.log10(power[0] / power[1])), offset, fresh))
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break
@@ -96,14 +98,14 @@ def episodes(policy):
 def test_in_closed_loop_the_policy_hears_the_clocks_side(episodes):
     agree = counted = current = 0
     for _, (_, windows, onset), _ in episodes:
-        for step, ild, offset, newest in windows:
+        for step, ild, offset, fresh in windows:
             if onset + 10 <= step <= onset + 30 and abs(offset) > 0.10:
                 counted += 1
                 agree += (ild > 0) == (offset > 0)  # the clock on the left (+y): the left channel louder
-                current += newest >= NEWEST_RMS_MIN
+                current += fresh
     assert counted >= 30, f"only {counted} windows with the clock ringing well to one side"
     assert agree >= WINDOW_AGREE_MIN * counted, f"{agree} of {counted} windows louder on the clock's side"
-    assert current == counted, f"{counted - current} of {counted} windows end in silence: the buffer is not current"
+    assert current == counted, f"{counted - current} of {counted} windows end as the last one did: a stale buffer"
 
 
 def test_in_closed_loop_the_actions_follow_what_is_heard(episodes):
