@@ -4,6 +4,7 @@ episodes; a camera that stops mid-recording stops the arm and loses no finished 
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -59,6 +60,9 @@ def test_the_report_says_where_each_episode_ended(tiny_policy):
     on_decoy, on_clock = r.to_json()["episodes"]
     assert not on_decoy["success"] and on_decoy["presses"][0] == "decoy"
     assert on_decoy["tip_to_decoy_m"] < 0.02 and abs(on_decoy["tip_to_clock_m"] - 0.3) < 0.02
+    # the decoy is 30 cm to the clock's left: the miss is across the table (+y), not in depth
+    dx, dy = on_decoy["tip_from_clock_xy_m"]
+    assert abs(dx) < 0.02 and abs(dy - 0.3) < 0.02 and math.hypot(dx, dy) == pytest.approx(on_decoy["tip_to_clock_m"], abs=1e-3)
     assert on_clock["success"] and on_clock["presses"] == ["clock"] and on_clock["tip_to_decoy_m"] is None
     assert on_clock["tip_to_clock_m"] < 0.02
 

@@ -45,6 +45,9 @@ class EpisodeOutcome:
     # the side (left / right) the tip first moved FIRST_SIDE_M towards across the table; None if it never did.
     # In the memory settings it says whether the policy chose the clock's side, apart from reaching it
     first_side: str | None = None
+    # where the tip ended relative to the clock, (x, y) in m: x along the table away from the robot (the camera's
+    # depth at the start pose), y across it (+: left). Says whether a miss was in depth or to the side
+    tip_from_clock_xy_m: list[float] | None = None
 
 
 FIRST_SIDE_M = 0.05
@@ -103,9 +106,11 @@ def episode_outcome(env, scenario, info: dict, steps: int, first_in_view_step: i
                     first_side: str | None = None) -> EpisodeOutcome:
     """One episode's record from the env at its end (its final ``info``): the evaluation and a sim rig's run
     (``soundact run --rig sim.yaml``) write the same record."""
+    offset = [round(float(v), 4) for v in np.asarray(env.tip[:2]) - np.asarray(scenario.clock_xy)]
     return EpisodeOutcome(_scenario_label(scenario), int(scenario.seed), bool(info["success"]),
                           bool(info["precise_success"]), steps, *_where_it_ended(env, scenario),
-                          env.hold_steps, env.sound_end_step, first_in_view_step, first_side)
+                          env.hold_steps, env.sound_end_step, first_in_view_step, first_side,
+                          tip_from_clock_xy_m=offset)
 
 
 def save_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> None:
