@@ -71,9 +71,16 @@ def _ray_task(task: MatrixTask, threads: int) -> TaskResult:
 class RayExecutor:
     """One Ray task per (spec, seed) with work left. ``address``: a running cluster (``ray start --head`` prints
     it; "auto" finds one on this machine); None starts a local one for this run. ``init_kwargs`` go to
-    ``ray.init`` (e.g. ``num_cpus`` for a local cluster)."""
+    ``ray.init`` (e.g. ``num_cpus`` for a local cluster).
+
+    A task whose worker dies (killed, out of memory, its node lost) is run again, on whichever node has room, up to
+    ``MAX_RETRIES`` times: training resumes from the run folder's last checkpoint, so a rerun repeats only the steps
+    since then. A task's own error is not retried (it would fail the same way); it is reported, and a rerun of the
+    matrix does only the failed tasks. Every node must see the matrix's output folder at the same path (one
+    machine, or a shared filesystem): tasks write their run folders there and the driver reads them back."""
 
     name = "ray"
+    MAX_RETRIES = 2
 
     def __init__(self, address: str | None = None, *, cpus_per_task: int = 1, gpus_per_task: float = 0.0,
                  init_kwargs: dict | None = None):
@@ -121,7 +128,8 @@ class RayExecutor:
                 raise ExecutorError(f"ray executor: could not connect to {where}: {e}") from e
             started_here = not self.address
         try:
-            remote = ray.remote(num_cpus=self.cpus_per_task, num_gpus=self.gpus_per_task, max_retries=0)(_ray_task)
+            remote = ray.remote(num_cpus=self.cpus_per_task, num_gpus=self.gpus_per_task, max_retries=self.MAX_RETRIES,
+                                retry_exceptions=False)(_ray_task)
             for i in todo:
                 pending[remote.remote(tasks[i], self.cpus_per_task)] = i
             log.info("ray executor: %d task(s) submitted, %d already done", len(todo), len(tasks) - len(todo))
