@@ -13,9 +13,9 @@ over the median distance between the outputs of two different windows.
 - ``mirror``: the channels swapped, and ``level``: the level difference exaggerated by 12 dB (left x2, right /2).
   These test invariances rather than sizes: an encoder of a symmetric function of the channels (their downmix,
   sum or maximum) is unchanged by the mirror, and one that normalises each channel by its own level is unchanged by
-  the level change, both to float rounding (about 1e-7 here). A random encoder is invariant to neither: measured
-  minimum 1e-3 (log_mel, whose log-mel offsets dwarf channel differences at initialisation). Threshold
-  NOT_INVARIANT_MIN sits between the two.
+  the level change, both to float rounding (well under 1e-4: the last test plants both). A random encoder is
+  invariant to neither: measured minimum 1e-3 (log_mel, whose log-mel offsets dwarf channel differences at
+  initialisation). Threshold NOT_INVARIANT_MIN sits between the two.
 
 Measured on a 2-core AMD EPYC (AVX-512), torch 2.14, tiny profile.
 """
