@@ -15,7 +15,7 @@ the level is defined), and per position:
 
     python bench/audio_near_field.py --out docs/results/near-field.md
 
-numpy and scipy only: about 10 s on a CPU.
+numpy and scipy only (no torch): the geometry and the renderer, nothing trained.
 """
 
 from __future__ import annotations

@@ -77,7 +77,6 @@ def test_the_cluster_gives_the_local_table_and_resumes_without_redoing_work(clus
     # the first seed's files were read, not rewritten
     assert all(p.stat().st_mtime_ns == t for p, t in stamp.items())
     assert all(task_is_done(t) for t in matrix_tasks(sim_data, out, **matrix_kwargs()))
-    assert not ray.is_initialized() or ray.shutdown() is None
 
 
 def ray_task_pids() -> list[int]:

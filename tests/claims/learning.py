@@ -35,9 +35,8 @@ def held_loss(policy, batch, draws: int = 4) -> float:
     return sum(out) / len(out)
 
 
-def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3, keep: bool = False) -> tuple:
-    """The held loss before and after ``steps`` Adam steps on the fixed batch (augmentations on while training);
-    with ``keep``, the fitted policy and the batch too."""
+def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3) -> tuple[float, float]:
+    """The held loss before and after ``steps`` Adam steps on the fixed batch (augmentations on while training)."""
     torch.manual_seed(seed)
     batch, windows = fixed_batch(store, spec)
     policy = SoundActPolicy(spec)
@@ -50,5 +49,4 @@ def fit_steps(spec, store, *, seed: int, steps: int, lr: float = 1e-3, keep: boo
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-    after = held_loss(policy, batch)
-    return (before, after, policy, batch) if keep else (before, after)
+    return before, held_loss(policy, batch)

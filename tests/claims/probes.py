@@ -16,19 +16,18 @@ from soundact.data.store import EpisodeStore
 from soundact.data.windows import ObservationWindows
 from soundact.policy import SoundActPolicy
 
-_STILL: dict = {}  # (store, observation, action, silent) -> (obs with actions, sides): each probe reads the same
+_STILL: dict = {}  # (store, observation, action, silent) -> (obs, sides): several claims read the same windows
 
 
-def still_windows(store: EpisodeStore, spec, keys=("image", "state", "audio")) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-    """Observations (``keys``; "action" for the expert's chunk) of every step from the clock's onset until the
-    expert's reaction ends, and their side (1: left). At those steps the arm is still at its start pose and the
-    clock is out of view."""
+def still_windows(store: EpisodeStore, spec) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """Observations of every step from the clock's onset until the expert's reaction ends, and their side
+    (1: left). At those steps the arm is still at its start pose and the clock is out of view. Read once per
+    store and observation layout; callers must not change the tensors in place."""
     silent = spec.audio_encoder is None
     key = (str(store.path), spec.observation.model_dump_json(), spec.action.model_dump_json(), silent)
     if key not in _STILL:
         _STILL[key] = _still_windows(store, spec, silent)
-    obs, sides = _STILL[key]
-    return {k: v for k, v in obs.items() if k in keys}, sides
+    return _STILL[key]
 
 
 def _still_windows(store: EpisodeStore, spec, silent: bool) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -43,8 +42,18 @@ def _still_windows(store: EpisodeStore, spec, silent: bool) -> tuple[dict[str, t
                 items.append(where[(e, t)])
                 sides.append(info["clock_side"] == "left")
     batch = [windows[i] for i in items]
-    obs = {k: torch.stack([b[k] for b in batch]) for k in ("image", "state", "audio", "action") if k in batch[0]}
+    obs = {k: torch.stack([b[k] for b in batch]) for k in ("image", "state", "audio") if k in batch[0]}
     return obs, torch.tensor(sides, dtype=torch.float32)
+
+
+def built_policy(spec, store: EpisodeStore, seed: int) -> SoundActPolicy:
+    """The spec's policy as built (seeded, random weights), in eval mode, its normaliser fitted on ``store``."""
+    torch.manual_seed(seed)
+    policy = SoundActPolicy(spec).eval()
+    windows = ObservationWindows(store, spec.observation, spec.action, in_memory=False,
+                                 silent_audio=spec.audio_encoder is None)
+    policy.normalizer.fit({k: torch.from_numpy(v) for k, v in windows.lowdim_arrays().items()})
+    return policy
 
 
 def balanced_accuracy(logits: torch.Tensor, left: torch.Tensor) -> float:
@@ -87,4 +96,3 @@ def side_probe(spec, train_store, test_store, *, seed: int, steps: int = 100, lr
             out[name] = balanced_accuracy(readout(policy.encode(change(test_obs))[:, :width]).squeeze(1), test_left)
     out["items"] = (n, len(test_left))
     return out
-

@@ -26,9 +26,8 @@ import numpy as np
 import pytest
 import torch
 
+from claims.probes import built_policy
 from helpers import tiny_spec
-from soundact.data.windows import ObservationWindows
-from soundact.policy import SoundActPolicy
 from soundact.runtime.runner import PolicyRunner
 from soundact.sim import RingOffEnv
 from soundact.sim.scenarios import sample_scenario
@@ -45,12 +44,7 @@ NEWEST = 800  # samples: the window's last 50 ms at 16 kHz, one control step
 
 @pytest.fixture(scope="module")
 def policy(demos):
-    spec = tiny_spec("ours")
-    torch.manual_seed(0)
-    policy = SoundActPolicy(spec).eval()
-    windows = ObservationWindows(demos[0], spec.observation, spec.action, in_memory=False)
-    policy.normalizer.fit({k: torch.from_numpy(v) for k, v in windows.lowdim_arrays().items()})
-    return policy
+    return built_policy(tiny_spec("ours"), demos[0], seed=0)
 
 
 def run(policy, scenario, swap: bool = False) -> tuple[np.ndarray, list[tuple[int, float, float]], int]:

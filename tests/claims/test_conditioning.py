@@ -13,11 +13,9 @@ spread over the held-out demonstrations (their images differ; at rest they barel
   its conditioning, or a fusion that drops a modality in training only, gives 0 exactly (no gradient at all).
   Measured over seeds 0-2: lowest 2.4e-5 (ours_tokens' audio), most specs 2e-4 to 1e-3. GRADIENT_MIN = 1e-6.
 
-Measured on a 2-core AMD EPYC (AVX-512), torch 2.14. Both checks are of structure, not of learning: a trained
-check (the policy fitted on the still windows, its held-out loss with the microphones swapped) was tried and
-dropped, because a tiny policy does not act on the side within a suite's budget (loss ratio 1.00-1.04 and the
-chunk's side right in 0.50-0.60 of the windows after 40 steps, 20-35 s a spec). What a trained policy does with the
-side is measured in closed loop by the evaluation (each episode's ``first_side``).
+Measured on a 2-core AMD EPYC (AVX-512), torch 2.14. Both checks are of structure, not of learning: a tiny
+policy does not learn to act on the side within a suite's budget, so what a trained policy does with the side is
+measured in closed loop by the evaluation (each episode's ``first_side``).
 """
 
 from __future__ import annotations
@@ -26,9 +24,8 @@ import pytest
 import torch
 
 from claims.learning import fixed_batch
+from claims.probes import built_policy
 from helpers import SPECS, tiny_spec
-from soundact.data.windows import ObservationWindows
-from soundact.policy import SoundActPolicy
 
 pytestmark = pytest.mark.claims
 
@@ -48,16 +45,6 @@ def probe_batch(demos):
     """16 windows (with their action chunks) spread over the held-out episodes and steps, and the training store."""
     batch, _ = fixed_batch(demos[1], tiny_spec("ours"), n=WINDOWS)
     return batch, demos[0]
-
-
-def built_policy(spec, store, seed: int) -> SoundActPolicy:
-    """The spec's policy as built (seeded), in eval mode, its normaliser fitted on ``store``."""
-    torch.manual_seed(seed)
-    policy = SoundActPolicy(spec).eval()
-    windows = ObservationWindows(store, spec.observation, spec.action, in_memory=False,
-                                 silent_audio=spec.audio_encoder is None)
-    policy.normalizer.fit({k: torch.from_numpy(v) for k, v in windows.lowdim_arrays().items()})
-    return policy
 
 
 def other_windows(obs: dict[str, torch.Tensor], key: str) -> dict[str, torch.Tensor]:
