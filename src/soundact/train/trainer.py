@@ -16,11 +16,9 @@ wrapped in DistributedDataParallel (gloo on CPU, nccl on GPU); only rank 0 write
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
 import os
-import random
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -29,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, get_worker_info
+from torch.utils.data import DataLoader
 from torch.utils.data._utils.collate import default_collate
 
 from ..checkpoint import MODEL_FILE, STATE_FILE, remove_stale_temps, save_policy, save_train_state
@@ -43,20 +41,20 @@ from ..precision import PrecisionChoice, choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
 from .auto_precision import saved_precision, timed_choice
 from .distill import DistillationError, ReflowObjective, prepare_student, teacher_sampler_steps
+from .metrics_log import MetricsLog, plot_losses
 from .run_folder import (
     METRICS_FILE,
     PLOT_FILE,
     SPEC_FILE,
-    TENSORBOARD_DIR,
     check_resume_plan,
     check_run_dir,
     clear_run_dir,
     write_run_record,
 )
+from .seeding import EpochItems, mix_seed, rng_state, seed_everything, set_rng_state
 from .step import make_ema, make_optimizer, match_state_layouts, optimizer_step
 
 log = logging.getLogger(__name__)
-METRICS_HEADER = ["step", "epoch", "loss", "lr", "seconds", "val_loss"]
 AUTO_VAL_EPISODES, AUTO_VAL_MIN_DATASET = 3, 10  # training.val_episodes: auto
 VAL_ITEMS = 64  # windows of the held-out episodes each validation loss averages over
 VAL_SEED = 0x5EED  # the diffusion noise and timesteps of every validation loss: the same draws at every step
@@ -83,75 +81,6 @@ def training_device(name: str | None, local_rank: int, distributed: bool) -> tor
 
 def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
-
-
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % (2**32))
-    torch.manual_seed(seed)
-
-
-def _mix(*parts: int) -> int:
-    """A 63-bit seed from a few ints (splitmix64 steps): nearby inputs give unrelated seeds."""
-    x = 0x9E3779B97F4A7C15
-    for p in parts:
-        x = (x ^ (int(p) & 0xFFFFFFFFFFFFFFFF)) * 0xBF58476D1CE4E5B9 & 0xFFFFFFFFFFFFFFFF
-        x = (x ^ (x >> 31)) * 0x94D049BB133111EB & 0xFFFFFFFFFFFFFFFF
-    return x >> 1
-
-
-# -- random states -----------------------------------------------------------------------------------------
-def rng_state(device: torch.device) -> dict[str, Any]:
-    """Every generator a training step can draw from, as tensors and plain data (``weights_only`` loads it)."""
-    version, internal, gauss = random.getstate()
-    np_state = np.random.get_state(legacy=False)
-    state: dict[str, Any] = {
-        "python": [version, list(internal), gauss],
-        "numpy": {"bit_generator": np_state["bit_generator"], "key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
-                  "pos": int(np_state["state"]["pos"]), "has_gauss": int(np_state["has_gauss"]),
-                  "gauss": float(np_state["gauss"])},
-        "torch": torch.get_rng_state(),
-    }
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def set_rng_state(state: dict[str, Any], device: torch.device) -> None:
-    """Restore what :func:`rng_state` saved (a state from an older run may hold only ``torch``)."""
-    if "python" in state:
-        version, internal, gauss = state["python"]
-        random.setstate((int(version), tuple(int(x) for x in internal), gauss))
-    if "numpy" in state:
-        s = state["numpy"]
-        np.random.set_state({"bit_generator": s["bit_generator"],
-                             "state": {"key": s["key"].numpy().astype(np.uint32), "pos": int(s["pos"])},
-                             "has_gauss": int(s["has_gauss"]), "gauss": float(s["gauss"])})
-    torch.set_rng_state(state["torch"])
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"], device)
-
-
-class _EpochItems(Dataset):
-    """One epoch's items for this process, in order. In a DataLoader worker each item first seeds torch,
-    NumPy and Python from (seed, epoch, position), so anything an item draws is the same whichever worker
-    makes it and wherever a resumed run's loader starts. In the main process nothing is reseeded: there the
-    items draw from the global generators, whose states the checkpoints hold."""
-
-    def __init__(self, dataset: Dataset, indices: list[int], seed: int, epoch: int, offset: int):
-        self.dataset, self.indices = dataset, indices
-        self.seed, self.epoch, self.offset = seed, epoch, offset
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def __getitem__(self, i: int) -> Any:
-        if get_worker_info() is not None:
-            s = _mix(self.seed, self.epoch, self.offset + i)
-            torch.manual_seed(s)
-            np.random.seed(s % (2**32))
-            random.seed(s)
-        return self.dataset[self.indices[i]]
 
 
 def fit_normalizer(policy: SoundActPolicy, dataset: ObservationWindows) -> None:
@@ -221,20 +150,32 @@ class Trainer:
         self.steps_done = 0
         self.last_loss = float("nan")
         self.last_val: float | None = None
-        # the CSV file and writer, TensorBoard's writer, the progress bar: opened by _open_logs()
-        self._log_fh: Any = None
-        self._csv: Any = None
-        self._tb: Any = None
-        self._bar: Any = None
+        self._log: MetricsLog | None = None  # opened at the end of setup()
 
     # -- setup ---------------------------------------------------------------------------------------------
     def setup(self) -> None:
-        """Everything before the first step; a run folder that cannot be used is refused before data is read."""
-        from diffusers.optimization import get_cosine_schedule_with_warmup
-
+        """Everything before the first step, in order: the device and precision, the run folder's check (a folder
+        that cannot be used is refused before data is read), the data and model, the step plan and optimizer,
+        then the run folder is started or resumed, and the logs opened."""
         self.rank, self.world, local_rank = _dist_info()
         self.distributed = self.world > 1
-        self.dev = dev = training_device(self.device_name, local_rank, self.distributed)
+        self.dev = training_device(self.device_name, local_rank, self.distributed)
+        self._start_processes()
+        self._resolve_precision()
+        seed_everything(self.spec.training.seed + self.rank)
+        state = check_run_dir(self.run_dir, dump_spec(self.spec), overwrite=self.overwrite,
+                              same=lambda saved: _same_run_spec(saved, self.spec))
+        store = EpisodeStore.open(self.data)
+        self._build_data_and_model(store, state)
+        self._plan_steps(store)
+        self._build_optimization()
+        self._start_or_resume(store, state)
+        self._wrap_model()
+        self._log = MetricsLog(self.run_dir, name=self.spec.name, total_steps=self.total_steps, step=self.steps_done,
+                               writer=self.rank == 0, progress=self.progress, tensorboard=self.tensorboard)
+
+    def _start_processes(self) -> None:
+        dev = self.dev
         if dev.type == "cuda":
             # the current device is where NCCL's object collectives (the checkpoint's RNG gather) put their tensors;
             # left at GPU 0, every rank would share it
@@ -244,7 +185,10 @@ class Trainer:
                 torch.distributed.init_process_group(backend="nccl", device_id=dev)
             else:
                 torch.distributed.init_process_group(backend="gloo")
-        # "auto" is decided here, by this device, and the decision is what the run's resolved spec records
+
+    def _resolve_precision(self) -> None:
+        """"auto" is decided here, by this device, and the decision is what the run's resolved spec records."""
+        dev = self.dev
         choice = choose_precision(self.spec.training.precision, dev)
         if choice.requested == "auto" and choice.bf16 and dev.type == "cpu":
             saved = None if self.overwrite else saved_precision(self.run_dir / SPEC_FILE)
@@ -260,17 +204,14 @@ class Trainer:
             self.spec = self.spec.model_copy(deep=True)
             self.spec.training.precision = choice.precision
         self.use_bf16 = choice.bf16
-        spec, t = self.spec, self.spec.training
-        _seed_everything(t.seed + self.rank)
-        state = check_run_dir(self.run_dir, dump_spec(spec), overwrite=self.overwrite,
-                              same=lambda saved: _same_run_spec(saved, spec))
 
-        store = EpisodeStore.open(self.data)
+    def _build_data_and_model(self, store: EpisodeStore, state: dict[str, Any] | None) -> None:
+        spec, dev = self.spec, self.dev
         # a resumed run keeps the split it started with (a state from before validation existed: none)
         if state is not None:
             self.val_episodes = [int(e) for e in state.get("val_episodes", [])]
         else:
-            self.val_episodes = validation_episodes(t.val_episodes, store.num_episodes, str(store.path))
+            self.val_episodes = validation_episodes(spec.training.val_episodes, store.num_episodes, str(store.path))
         train_episodes = [e for e in range(store.num_episodes) if e not in set(self.val_episodes)]
         silent = spec.audio_encoder is None  # only a policy that hears needs sound
         self.dataset = ObservationWindows(store, spec.observation, spec.action, in_memory=_fits_in_memory(store),
@@ -288,6 +229,8 @@ class Trainer:
             log.info("ResNet encoders laid out channels-last for fp32 training on this CPU")
         self.val_batches = self._val_batches(store, silent) if self.val_episodes else []
 
+    def _plan_steps(self, store: EpisodeStore) -> None:
+        t = self.spec.training
         self.per_rank_batch = max(1, t.batch_size // self.world)
         if len(self.dataset) < self.per_rank_batch * self.world:
             raise TrainingError(
@@ -299,12 +242,17 @@ class Trainer:
         if self.max_steps is not None:
             self.total_steps = min(self.total_steps, self.max_steps)
 
+    def _build_optimization(self) -> None:
+        from diffusers.optimization import get_cosine_schedule_with_warmup
+
+        t = self.spec.training
         self.params = [p for p in self.policy.parameters() if p.requires_grad]
         self.optimizer = make_optimizer(self.params, t)
         self.schedule = get_cosine_schedule_with_warmup(self.optimizer, min(t.warmup_steps, self.total_steps // 2),
                                                         self.total_steps)
         self.ema = make_ema(self.params, t)
 
+    def _start_or_resume(self, store: EpisodeStore, state: dict[str, Any] | None) -> None:
         # what a resume must keep (run_folder's rules), checked before anything is written
         plan = {"data": dataset_identity(store), "total_steps": self.total_steps}
         recorded = state is not None and check_resume_plan(self.run_dir, plan)
@@ -320,8 +268,9 @@ class Trainer:
             if self.overwrite:
                 clear_run_dir(self.run_dir)
             write_run_record(self.run_dir, plan)  # first: the marker that makes this folder a run's
-            (self.run_dir / SPEC_FILE).write_text(dump_spec(spec))
+            (self.run_dir / SPEC_FILE).write_text(dump_spec(self.spec))
 
+    def _wrap_model(self) -> None:
         self.model: torch.nn.Module = self.policy  # the DDP wrapper under torchrun
         if self.teacher is not None:
             if self.distributed:
@@ -329,10 +278,10 @@ class Trainer:
             assert self.teacher_steps is not None  # set with the teacher
             self.model = ReflowObjective(self.policy, self.teacher, self.teacher_steps)
         elif self.distributed:
+            dev = self.dev
             self.model = torch.nn.parallel.DistributedDataParallel(
                 self.policy, device_ids=[dev.index] if dev.type == "cuda" else None, find_unused_parameters=False
             )
-        self._open_logs()
 
     def resume(self, state: dict[str, Any]) -> None:
         """Continue from a training state: weights, optimizer, schedule, EMA, step and every random state."""
@@ -376,11 +325,11 @@ class Trainer:
             order = torch.randperm(len(self.dataset), generator=torch.Generator().manual_seed(t.seed * 100003 + epoch))
             order = order[: self.steps_per_epoch * per_rank * world].view(self.steps_per_epoch, world, per_rank)
             mine = order[skip:, rank].reshape(-1).tolist()
-            items = _EpochItems(self.dataset, mine, t.seed + rank, epoch, skip * per_rank)
+            items = EpochItems(self.dataset, mine, t.seed + rank, epoch, skip * per_rank)
             # pinned batches copy to a GPU asynchronously (step()'s non_blocking copies)
             loader = DataLoader(items, batch_size=per_rank, shuffle=False, num_workers=self.num_workers,
                                 drop_last=True, pin_memory=self.dev.type == "cuda",
-                                generator=torch.Generator().manual_seed(_mix(t.seed, rank, epoch, skip)))
+                                generator=torch.Generator().manual_seed(mix_seed(t.seed, rank, epoch, skip)))
             for batch in loader:
                 yield epoch, batch
                 if self.steps_done >= self.total_steps:
@@ -444,65 +393,17 @@ class Trainer:
         self.ema.restore(self.params)
 
     # -- logs ------------------------------------------------------------------------------------------------
-    def _open_logs(self) -> None:
-        from tqdm.auto import tqdm
-
-        step = self.steps_done
-        self._bar = tqdm(total=self.total_steps, initial=step, disable=not self.progress or self.rank != 0,
-                         desc=f"train {self.spec.name}", unit="step", dynamic_ncols=True)
-        if self.rank != 0:
-            return
-        path = self.run_dir / METRICS_FILE
-        if path.exists() and path.stat().st_size > 0:
-            _rewrite_rows(path, step)  # rows after the checkpoint we resume from go; an older header is updated
-        new_log = not path.exists() or path.stat().st_size == 0
-        self._log_fh = open(path, "a", newline="")  # noqa: SIM115 (open for the whole run; finish() closes it)
-        self._csv = csv.writer(self._log_fh)
-        if new_log:
-            self._csv.writerow(METRICS_HEADER)
-            self._log_fh.flush()  # the header is on disk now, even if the run is killed before its first row
-        self._tb = self._open_tensorboard(step)
-        self._start = time.time()
-
-    def _open_tensorboard(self, step: int):
-        if self.tensorboard is False:
-            return None
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError:  # optional: pip install 'soundact[tensorboard]'
-            if self.tensorboard:
-                raise TrainingError("tensorboard=True but TensorBoard is not installed: pip install "
-                                    "'soundact[tensorboard]' (or leave tensorboard unset)") from None
-            return None
-        # purge_step: events a killed run wrote after the checkpoint we resume from are dropped
-        return SummaryWriter(str(self.run_dir / TENSORBOARD_DIR), purge_step=step or None)
-
     def log(self, epoch: int, val_loss: float | None = None, row: bool = True) -> None:
         """The progress bar; with ``row``, a metrics row (and TensorBoard scalars) for the current step."""
-        self._bar.update(1)
-        self._bar.set_postfix(loss=f"{self.last_loss:.4f}", epoch=epoch)
-        if self._csv is None or not row:
-            return
-        step, lr = self.steps_done, self.schedule.get_last_lr()[0]
-        self._csv.writerow([step, epoch, f"{self.last_loss:.6f}", f"{lr:.3e}", f"{time.time() - self._start:.1f}",
-                            "" if val_loss is None else f"{val_loss:.6f}"])
-        self._log_fh.flush()
-        if self._tb is not None:
-            self._tb.add_scalar("loss/train", self.last_loss, step)
-            self._tb.add_scalar("lr", lr, step)
-            if val_loss is not None:
-                self._tb.add_scalar("loss/val", val_loss, step)
+        assert self._log is not None, "log() before setup()"
+        self._log.update(step=self.steps_done, epoch=epoch, loss=self.last_loss,
+                         lr=float(self.schedule.get_last_lr()[0]), val_loss=val_loss, row=row)
 
     def finish(self, completed: bool) -> None:
         """Close the logs; after a completed run, plot the losses."""
-        if self._bar is not None:
-            self._bar.close()
-        if self._log_fh is not None:
-            self._log_fh.close()
-            self._log_fh = self._csv = None
-        if self._tb is not None:
-            self._tb.close()
-            self._tb = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
         if completed and self.rank == 0:
             plot_losses(self.run_dir / METRICS_FILE, self.run_dir / PLOT_FILE, title=self.spec.name)
 
@@ -558,66 +459,3 @@ def _fits_in_memory(store: EpisodeStore, limit_bytes: float = 4 * 2**30) -> bool
     h, w = store.image_shape or (0, 0)
     size = store.num_steps * h * w * 3 + store.num_audio_samples * (store.audio_channels or 0) * 4
     return size < limit_bytes
-
-
-def _rewrite_rows(path: Path, step: int) -> None:
-    """Keep the rows up to ``step`` under the current header (rows of an older header are padded; a row a kill
-    cut short is dropped), written atomically."""
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    header = rows[0] if rows else []
-    kept = [METRICS_HEADER]
-    for r in rows[1:]:
-        if len(r) != len(header) or not r[0].isdigit() or int(r[0]) > step:
-            continue
-        rec = dict(zip(header, r))
-        kept.append([rec.get(k, "") for k in METRICS_HEADER])
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", newline="") as fh:
-        csv.writer(fh).writerows(kept)
-    os.replace(tmp, path)
-
-
-def read_metrics(path: str | Path) -> dict[str, list[tuple[int, float]]]:
-    """``{"loss": [(step, value), ...], "val_loss": [...]}`` from a run's metrics.csv (empty cells skipped)."""
-    out: dict[str, list[tuple[int, float]]] = {"loss": [], "val_loss": []}
-    with open(path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            for key in out:
-                value = row.get(key) or ""
-                if value.strip():
-                    out[key].append((int(row["step"]), float(value)))
-    return out
-
-
-def plot_losses(metrics: str | Path, out: str | Path, title: str = "") -> Path | None:
-    """``loss.png``: the training loss and (where there is one) the validation loss against the step.
-    matplotlib's Agg canvas, no display needed; without matplotlib, a log line and no plot."""
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError:
-        log.warning("matplotlib is not installed: no %s", out)
-        return None
-    series = read_metrics(metrics)
-    fig = Figure(figsize=(6, 3.6), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    for key, label, style in (("loss", "train (batch)", "-"), ("val_loss", "validation (EMA, held-out)", "o-")):
-        if series[key]:
-            steps, values = zip(*series[key])
-            ax.plot(steps, values, style, label=label, markersize=3, linewidth=1)
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    if all(v > 0 for _, v in series["loss"] + series["val_loss"]) and series["loss"]:
-        ax.set_yscale("log")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    if series["loss"] or series["val_loss"]:
-        ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp)
-    os.replace(tmp, out)
-    return out
