@@ -24,12 +24,13 @@ audio samples that keep them plausible, are not detectable without checksums, wh
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import DatasetError
-from .layout import AUDIO_ARRAY, STEP_ARRAYS, chunks_over
+from .layout import AUDIO_ARRAY, REQUIRED_META, STEP_ARRAYS, chunks_over
 
 if TYPE_CHECKING:
     from .store import EpisodeStore
@@ -49,6 +50,19 @@ def verify_store(store: EpisodeStore, *, decode: bool = True, silent_audio: bool
         return
     _check_chunks(store, decode, silent_audio, DatasetError)
     _check_steps(store, DatasetError)
+
+
+def check_meta_rates(p: object, meta: dict) -> None:
+    """A store's meta gives both rates, as positive numbers, the audio rate in whole Hz, both in range."""
+    for key in REQUIRED_META:
+        if key not in meta:
+            raise DatasetError(f"{p}: meta needs {key!r} (required: {', '.join(REQUIRED_META)})")
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise DatasetError(f"{p}: meta[{key!r}] must be a positive number, got {v!r}")
+    if float(meta["audio_rate"]) != int(meta["audio_rate"]):
+        raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
+    check_rates(p, meta["control_rate"], meta["audio_rate"], DatasetError)
 
 
 def check_rates(where: object, control_rate: float, audio_rate: float, error: type[Exception]) -> None:

@@ -9,84 +9,42 @@ are written first; ``meta/episode_ends`` is written last and is the commit point
 the episodes ``meta/episode_ends`` lists; anything after them (an *orphan tail* left by an interrupted
 append) is ignored, and the next append truncates it before writing. zarr's local store writes every
 file through a temporary file and a rename, so a single chunk or metadata write is atomic.
+
+Neighbours: :mod:`.layout` (names, chunking, shapes), :mod:`.episode` (what an appended episode must be),
+:mod:`.checks` (the rules :meth:`EpisodeStore.verify` checks).
 """
 
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import DatasetError
-from .checks import check_rates
+from .checks import check_meta_rates
+from .episode import Episode, jsonable, validate_episode
 from .layout import (
     ALL_CHUNKS,
     AUDIO_ARRAY,
-    AUDIO_CHUNK,
     FORMAT,
-    IMAGE_CHUNK_BYTES,
-    LOWDIM_CHUNK,
-    REQUIRED_META,
     STEP_ARRAYS,
     UNWRITTEN,
     VERSION,
     WRITE_ALL,
+    Shapes,
+    create_data_arrays,
+    create_layout,
 )
 
 __all__ = ["AUDIO_ARRAY", "FORMAT", "STEP_ARRAYS", "VERSION", "DatasetError", "Episode", "EpisodeStore"]
-
-@dataclass
-class Episode:
-    """One episode's arrays. ``audio_index`` is local: it indexes this episode's ``audio``."""
-
-    image: np.ndarray  # uint8 [T, H, W, 3]
-    state: np.ndarray  # float32 [T, D]
-    action: np.ndarray  # float32 [T, A]
-    timestamp: np.ndarray  # float64 [T]
-    audio: np.ndarray  # float32 [C, n]
-    audio_index: np.ndarray  # int64 [T], local
-    info: dict = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.state.shape[0])
-
-    def arrays(self) -> dict[str, Any]:
-        """Keyword arguments for :meth:`EpisodeStore.append_episode` (copying an episode between stores)."""
-        return dict(
-            image=self.image,
-            state=self.state,
-            action=self.action,
-            timestamp=self.timestamp,
-            audio=self.audio,
-            audio_index=self.audio_index,
-            info=dict(self.info),
-        )
 
 
 def _zarr():
     import zarr  # deferred: importing soundact must stay cheap
 
     return zarr
-
-
-def _jsonable(value: Any, where: str) -> Any:
-    """Round-trip through JSON so that what is stored is exactly what a reader gets back."""
-    try:
-        return json.loads(json.dumps(value, default=_np_default, allow_nan=False))
-    except (TypeError, ValueError) as exc:
-        raise DatasetError(f"{where} must be JSON-serialisable (plain numbers, strings, lists, dicts): {exc}") from None
-
-
-def _np_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
 class EpisodeStore:
@@ -132,34 +90,17 @@ class EpisodeStore:
             raise DatasetError(f"{p}: already exists (open it to append, or write the new store elsewhere)")
         if not isinstance(meta, dict):
             raise DatasetError(f"{p}: meta must be a dict, got {type(meta).__name__}")
-        meta = _jsonable(meta, f"{p}: meta")
-        for key in REQUIRED_META:
-            if key not in meta:
-                raise DatasetError(f"{p}: meta needs {key!r} (required: {', '.join(REQUIRED_META)})")
-            v = meta[key]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-                raise DatasetError(f"{p}: meta[{key!r}] must be a positive number, got {v!r}")
-        if float(meta["audio_rate"]) != int(meta["audio_rate"]):
-            raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
+        meta = jsonable(meta, f"{p}: meta")
+        check_meta_rates(p, meta)
         meta["audio_rate"] = int(meta["audio_rate"])
-        check_rates(p, meta["control_rate"], meta["audio_rate"], DatasetError)
 
-        shapes = _Shapes.from_args(p, meta, image_shape, state_dim, action_dim, audio_channels)
+        shapes = Shapes.from_args(p, meta, image_shape, state_dim, action_dim, audio_channels)
         zarr = _zarr()
         try:
             group = zarr.open_group(str(p), mode="w-")
         except Exception as exc:  # noqa: BLE001 - re-raised with context
             raise DatasetError(f"{p}: cannot create the store: {exc}") from None
-        group.create_group("data")
-        mg = group.create_group("meta")
-        for name in ("episode_ends", "audio_episode_ends"):
-            mg.create_array(name, shape=(0,), dtype="int64", chunks=(LOWDIM_CHUNK,), fill_value=UNWRITTEN,
-                            config=WRITE_ALL)
-        mg.attrs["episode_info"] = []
-        shapes.update_meta(meta)
-        group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta, ALL_CHUNKS: True})
-        if shapes.complete:
-            _create_data_arrays(group, shapes)
+        create_layout(group, meta, shapes)
         return cls(p, group, "a")
 
     @classmethod
@@ -198,22 +139,19 @@ class EpisodeStore:
 
     # -- reading ------------------------------------------------------------------------------------
     def _load(self) -> None:
-        """Read the boundaries and check that every array covers what they promise."""
+        """Read the meta and the boundaries, then check that every array covers what they promise."""
         p, g = self.path, self._group
-        attrs = dict(g.attrs)
-        meta = attrs.get("meta")
+        meta = dict(g.attrs).get("meta")
         if not isinstance(meta, dict):
             raise DatasetError(f"{p}: zarr.json has no 'meta' attribute dict")
-        for key in REQUIRED_META:
-            if key not in meta:
-                raise DatasetError(f"{p}: meta lacks {key!r}")
-            v = meta[key]  # checked as create() checks them: the rates are read as numbers everywhere
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise DatasetError(f"{p}: meta[{key!r}] must be a positive number, got {v!r}")
-        if meta["audio_rate"] != int(meta["audio_rate"]):
-            raise DatasetError(f"{p}: meta['audio_rate'] must be a whole number of Hz, got {meta['audio_rate']!r}")
+        check_meta_rates(p, meta)  # as create() checks them: else every window is nonsense
         self._meta = meta
-        check_rates(p, meta["control_rate"], meta["audio_rate"], DatasetError)  # else every window is nonsense
+        n_ep = self._load_boundaries()
+        self._load_arrays(n_ep)
+
+    def _load_boundaries(self) -> int:
+        """The committed episodes' ends and infos; returns how many there are."""
+        p, g = self.path, self._group
         ends = self._read_ends("episode_ends")
         audio_ends = self._read_ends("audio_episode_ends")
         n_ep = len(ends)
@@ -235,15 +173,20 @@ class EpisodeStore:
         self._ends = ends
         self._audio_ends = audio_ends
         self._info = [dict(x) for x in info[:n_ep]]
+        return n_ep
 
-        data = g.get("data")
+    def _load_arrays(self, n_ep: int) -> None:
+        """The data arrays, each checked to cover the committed episodes; the shapes they fix."""
+        p, meta = self.path, self._meta
+        ends, audio_ends = self._ends, self._audio_ends
+        data = self._group.get("data")
         names = list(STEP_ARRAYS) + [AUDIO_ARRAY]
         present = [n for n in names if data is not None and n in data]
         self._arrays: dict[str, Any] = {}
         if not present:
             if n_ep:
                 raise DatasetError(f"{p}: meta/episode_ends lists {n_ep} episodes but there are no data arrays")
-            self._shapes = _Shapes.from_args(p, meta, None, None, None, None)
+            self._shapes = Shapes.from_args(p, meta, None, None, None, None)
             return
         missing = [n for n in names if n not in present]
         if missing:
@@ -268,7 +211,7 @@ class EpisodeStore:
         img = self._arrays["image"]
         if img.ndim != 4 or img.shape[3] != 3:
             raise DatasetError(f"{p}: data/image must be [N, H, W, 3], got {list(img.shape)}")
-        self._shapes = _Shapes(
+        self._shapes = Shapes(
             image_shape=(int(img.shape[1]), int(img.shape[2])),
             state_dim=int(self._arrays["state"].shape[1]),
             action_dim=int(self._arrays["action"].shape[1]),
@@ -487,14 +430,16 @@ class EpisodeStore:
         """
         if self._mode != "a":
             raise DatasetError(f"{self.path}: opened read-only; use EpisodeStore.open(path, mode='a') to append")
-        ep = self._validate(image, state, action, timestamp, audio, audio_index, info)
+        ep = validate_episode(image=image, state=state, action=action, timestamp=timestamp, audio=audio,
+                              audio_index=audio_index, info=info, shapes=self._shapes,
+                              where=f"{self.path}: episode {self.num_episodes}")
         g = self._group
         if not self._arrays:
             # shapes were not known at create(): the first episode fixes them
             self._shapes.fill_from(ep)
             self._shapes.update_meta(self._meta)
             g.attrs["meta"] = self._meta
-            self._arrays = _create_data_arrays(g, self._shapes)
+            self._arrays = create_data_arrays(g, self._shapes)
 
         n_ep = self.num_episodes
         n0, m0 = self.num_steps, self.num_audio_samples
@@ -547,171 +492,3 @@ class EpisodeStore:
                 meta[name].resize((n_ep,))
         if len(meta.attrs.get("episode_info", [])) != n_ep:
             meta.attrs["episode_info"] = list(self._info)
-
-    def _validate(self, image, state, action, timestamp, audio, audio_index, info) -> dict:
-        where = f"{self.path}: episode {self.num_episodes}"
-        image = _as_array(image, "image", where)
-        if image.dtype != np.uint8:
-            raise DatasetError(
-                f"{where}: image must be uint8 RGB in 0..255, got dtype {image.dtype} "
-                "(convert floats in [0, 1] with (x * 255).round().astype(np.uint8))"
-            )
-        if image.ndim != 4 or image.shape[3] != 3:
-            raise DatasetError(f"{where}: image must be [T, H, W, 3], got shape {list(image.shape)}")
-        t = image.shape[0]
-        if t < 1:
-            raise DatasetError(f"{where}: an episode needs at least one step, got T=0")
-        state = _float_array(state, "state", where, 2, np.float32)
-        action = _float_array(action, "action", where, 2, np.float32)
-        timestamp = _float_array(timestamp, "timestamp", where, 1, np.float64)
-        audio = _float_array(audio, "audio", where, 2, np.float32)
-        audio_index = _as_array(audio_index, "audio_index", where)
-        if not np.issubdtype(audio_index.dtype, np.integer):
-            raise DatasetError(f"{where}: audio_index must be integers (sample indices), got dtype {audio_index.dtype}")
-        if audio_index.ndim != 1:
-            raise DatasetError(f"{where}: audio_index must be [T], got shape {list(audio_index.shape)}")
-        audio_index = audio_index.astype(np.int64)
-        for name, arr in (("state", state), ("action", action), ("timestamp", timestamp), ("audio_index", audio_index)):
-            if arr.shape[0] != t:
-                raise DatasetError(f"{where}: {name} has {arr.shape[0]} steps but image has {t}")
-        sh = self._shapes
-        if sh.image_shape is not None and tuple(image.shape[1:3]) != sh.image_shape:
-            raise DatasetError(
-                f"{where}: image is {image.shape[1]}x{image.shape[2]} (HxW) but the dataset's images are "
-                f"{sh.image_shape[0]}x{sh.image_shape[1]}"
-            )
-        for name, arr, want in (("state", state, sh.state_dim), ("action", action, sh.action_dim)):
-            if want is not None and arr.shape[1] != want:
-                raise DatasetError(f"{where}: {name} has {arr.shape[1]} dims per step, the dataset has {want}")
-        if sh.audio_channels is not None and audio.shape[0] != sh.audio_channels:
-            raise DatasetError(
-                f"{where}: audio has {audio.shape[0]} channels, the dataset has {sh.audio_channels} "
-                "(audio is channel-first: [C, n])"
-            )
-        if t > 1 and not np.all(np.diff(timestamp) > 0):
-            k = int(np.argmax(np.diff(timestamp) <= 0))
-            raise DatasetError(
-                f"{where}: timestamp must be strictly increasing; step {k + 1} ({timestamp[k + 1]!r}) "
-                f"follows {timestamp[k]!r}"
-            )
-        n_a = audio.shape[1]
-        if t and (audio_index.min() < 0 or audio_index.max() > n_a):
-            bad = int(np.argmax((audio_index < 0) | (audio_index > n_a)))
-            raise DatasetError(
-                f"{where}: audio_index[{bad}] = {audio_index[bad]} is outside [0, {n_a}] (the episode's audio has {n_a} samples)"
-            )
-        if t > 1 and np.any(np.diff(audio_index) < 0):
-            k = int(np.argmax(np.diff(audio_index) < 0))
-            raise DatasetError(
-                f"{where}: audio_index must be non-decreasing; step {k + 1} ({audio_index[k + 1]}) follows {audio_index[k]}"
-            )
-        if info is None:
-            info = {}
-        if not isinstance(info, dict):
-            raise DatasetError(f"{where}: info must be a dict or None, got {type(info).__name__}")
-        info = _jsonable(info, f"{where}: info")
-        return dict(
-            image=image, state=state, action=action, timestamp=timestamp, audio=audio, audio_index=audio_index, info=info
-        )
-
-
-def _as_array(x: Any, name: str, where: str) -> np.ndarray:
-    if hasattr(x, "detach"):  # a torch tensor
-        x = x.detach().cpu().numpy()
-    try:
-        return np.asarray(x)
-    except Exception as exc:  # noqa: BLE001
-        raise DatasetError(f"{where}: {name} is not array-like: {exc}") from None
-
-
-def _float_array(x: Any, name: str, where: str, ndim: int, dtype: type) -> np.ndarray:
-    arr = _as_array(x, name, where)
-    if not np.issubdtype(arr.dtype, np.floating):
-        raise DatasetError(f"{where}: {name} must be floating point, got dtype {arr.dtype}")
-    if arr.ndim != ndim:
-        dims = {1: "[T]", 2: "[T, D]" if name != "audio" else "[C, n]"}[ndim]
-        raise DatasetError(f"{where}: {name} must be {dims}, got shape {list(arr.shape)}")
-    if arr.size and not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0].tolist()
-        raise DatasetError(f"{where}: {name} has a non-finite value {arr[tuple(bad)]} at index {bad}")
-    out: np.ndarray = arr.astype(dtype, copy=False)
-    if dtype == np.float32 and out.size and not np.all(np.isfinite(out)):
-        raise DatasetError(f"{where}: {name} overflows float32")
-    return out
-
-
-@dataclass
-class _Shapes:
-    image_shape: tuple[int, int] | None
-    state_dim: int | None
-    action_dim: int | None
-    audio_channels: int | None
-
-    @property
-    def complete(self) -> bool:
-        return None not in (self.image_shape, self.state_dim, self.action_dim, self.audio_channels)
-
-    @classmethod
-    def from_args(cls, p: Path, meta: dict, image_shape, state_dim, action_dim, audio_channels) -> _Shapes:
-        def pos_int(v: Any, what: str) -> int:
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise DatasetError(f"{p}: {what} must be a positive int, got {v!r}")
-            return int(v)
-
-        def pick(given, meta_value, what):
-            if given is not None and meta_value is not None and given != meta_value:
-                raise DatasetError(f"{p}: {what} is {given!r} but meta says {meta_value!r}")
-            return given if given is not None else meta_value
-
-        m_img = tuple(meta["image_size"]) if isinstance(meta.get("image_size"), (list, tuple)) else None
-        img = pick(tuple(image_shape) if image_shape is not None else None, m_img, "image_shape")
-        if img is not None:
-            if len(img) != 2:
-                raise DatasetError(f"{p}: image_shape must be (H, W), got {img!r}")
-            img = (pos_int(img[0], "image height"), pos_int(img[1], "image width"))
-        names = lambda k: len(meta[k]) if isinstance(meta.get(k), list) else None  # noqa: E731
-        sd = pick(state_dim, names("state_names"), "state_dim (vs len(state_names))")
-        ad = pick(action_dim, names("action_names"), "action_dim (vs len(action_names))")
-        ac = pick(audio_channels, meta.get("audio_channels"), "audio_channels")
-        return cls(
-            image_shape=img,
-            state_dim=None if sd is None else pos_int(sd, "state_dim"),
-            action_dim=None if ad is None else pos_int(ad, "action_dim"),
-            audio_channels=None if ac is None else pos_int(ac, "audio_channels"),
-        )
-
-    def fill_from(self, ep: dict) -> None:
-        self.image_shape = self.image_shape or (int(ep["image"].shape[1]), int(ep["image"].shape[2]))
-        self.state_dim = self.state_dim or int(ep["state"].shape[1])
-        self.action_dim = self.action_dim or int(ep["action"].shape[1])
-        self.audio_channels = self.audio_channels or int(ep["audio"].shape[0])
-
-    def update_meta(self, meta: dict) -> None:
-        if self.image_shape is not None:
-            meta["image_size"] = list(self.image_shape)
-        if self.audio_channels is not None:
-            meta["audio_channels"] = self.audio_channels
-
-
-def _create_data_arrays(group: Any, sh: _Shapes) -> dict[str, Any]:
-    assert sh.image_shape is not None  # the caller checked sh.complete
-    h, w = sh.image_shape
-    frames = max(1, IMAGE_CHUNK_BYTES // (h * w * 3))
-    specs = {
-        "image": ((0, h, w, 3), (frames, h, w, 3)),
-        "state": ((0, sh.state_dim), (LOWDIM_CHUNK, sh.state_dim)),
-        "action": ((0, sh.action_dim), (LOWDIM_CHUNK, sh.action_dim)),
-        "timestamp": ((0,), (LOWDIM_CHUNK,)),
-        "audio_index": ((0,), (LOWDIM_CHUNK,)),
-    }
-    data = group["data"]
-    out = {}
-    for name, (shape, chunks) in specs.items():
-        out[name] = data.create_array(
-            name, shape=shape, dtype=STEP_ARRAYS[name], chunks=chunks, fill_value=0, config=WRITE_ALL
-        )
-    out[AUDIO_ARRAY] = data.create_array(
-        AUDIO_ARRAY, shape=(sh.audio_channels, 0), dtype="float32", chunks=(sh.audio_channels, AUDIO_CHUNK),
-        fill_value=0, config=WRITE_ALL,
-    )
-    return out
