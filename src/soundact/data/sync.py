@@ -264,104 +264,22 @@ def synchronize(
     rate = float(cfg.control_rate)
     if not rate > 0:
         raise SyncError(f"SyncConfig.control_rate must be positive, got {cfg.control_rate!r}")
-
-    tv = _times(video.timestamps, "video") - lat["video"]
-    tp = _times(pose.timestamps, "pose") - lat["pose"]
-    tg = _times(gripper.timestamps, "gripper") - lat["gripper"]
-    frames = np.asarray(video.values)
-    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3:
-        raise SyncError(f"video: frames must be uint8 [N, H, W, 3], got {frames.dtype} {list(frames.shape)}")
-    if frames.shape[0] != tv.size:
-        raise SyncError(f"video: {frames.shape[0]} frames but {tv.size} timestamps")
-    pv = np.asarray(pose.values, dtype=np.float64)
-    if pv.ndim != 2 or pv.shape[1] not in (3, 7) or pv.shape[0] != tp.size:
-        raise SyncError(f"pose: values must be [N, 3] or [N, 7] with N = {tp.size} timestamps, got {list(pv.shape)}")
-    gv = np.asarray(gripper.values, dtype=np.float64).reshape(len(gripper.values), -1)
-    if gv.shape != (tg.size, 1):
-        raise SyncError(f"gripper: values must be [N] or [N, 1] with N = {tg.size} timestamps, got {list(gv.shape)}")
-    for name, v in (("pose", pv), ("gripper", gv)):
-        if not np.all(np.isfinite(v)):
-            raise SyncError(f"{name}: sample {int(np.argwhere(~np.isfinite(v))[0, 0])} is not finite")
-
+    (tv, frames), (tp, pv), (tg, gv) = _checked_streams(video, pose, gripper, lat)
     stream, a0, audio_gaps = _concat_audio(audio, lat["audio"], cfg.audio_jitter, cfg.audio_max_gap)
     arate = int(audio.rate)
-    a_last = a0 + (stream.shape[1] - 1) / arate
-
-    # the common span: every stream has a sample at or before t0 and at or after the last grid point
-    t0 = max(tv[0], tp[0], tg[0], a0)
-    t_end = min(tv[-1], tp[-1], tg[-1], a_last)
-    n_grid = int(math.floor((t_end - t0) * rate + 1e-9)) + 1 if t_end >= t0 else 0
-    if n_grid < 2:
-        raise SyncError(
-            f"the streams overlap for {max(t_end - t0, 0):.3f} s, less than one control step ({1 / rate:.3f} s): "
-            f"after latency correction video covers [{tv[0]:.3f}, {tv[-1]:.3f}], audio [{a0:.3f}, {a_last:.3f}], "
-            f"pose [{tp[0]:.3f}, {tp[-1]:.3f}], gripper [{tg[0]:.3f}, {tg[-1]:.3f}] s"
-        )
-    grid = t0 + np.arange(n_grid) / rate
-    hi = grid[-1]
-    dropped = {
-        "video": _check_gaps("video", tv, t0, hi, gaps["video"]),
-        "pose": _check_gaps("pose", tp, t0, hi, gaps["pose"]),
-        "gripper": _check_gaps("gripper", tg, t0, hi, gaps["gripper"]),
-    }
+    grid = _common_grid(tv, tp, tg, a0, a0 + (stream.shape[1] - 1) / arate, rate)
+    t0, hi = grid[0], grid[-1]
+    dropped = {name: _check_gaps(name, t, t0, hi, gaps[name]) for name, t in (("video", tv), ("pose", tp),
+                                                                               ("gripper", tg))}
     steps = grid[:-1]
-
-    # images
-    tol = 1e-9  # a frame stamped exactly at t_k counts as at or before it despite rounding
-    prev = np.searchsorted(tv, steps + tol, side="right") - 1
-    if cfg.image_mode == "previous":
-        idx = prev
-    elif cfg.image_mode == "nearest":
-        nxt = np.minimum(prev + 1, tv.size - 1)
-        idx = np.where(np.abs(tv[nxt] - steps) < np.abs(steps - tv[prev]), nxt, prev)
-    else:
-        raise SyncError(f"SyncConfig.image_mode must be 'previous' or 'nearest', got {cfg.image_mode!r}")
-    image = frames[idx]
-    if cfg.image_size is not None and tuple(cfg.image_size) != tuple(image.shape[1:3]):
-        image = _resize_frames(image, cfg.image_size)
-
-    # pose: position interpolated linearly, orientation by slerp
-    pos = np.stack([np.interp(grid, tp, pv[:, j]) for j in range(3)], axis=1)
-    if pv.shape[1] == 7:
-        from scipy.spatial.transform import Rotation, Slerp
-
-        norms = np.linalg.norm(pv[:, 3:], axis=1)
-        if np.any(np.abs(norms - 1) > 1e-3):
-            raise SyncError(f"pose: quaternion {int(np.argmax(np.abs(norms - 1) > 1e-3))} is not unit length")
-        rots = Slerp(tp, Rotation.from_quat(pv[:, 3:]))(np.clip(grid, tp[0], tp[-1]))
-        quat = rots.as_quat()
-        # keep the sign continuous so the state does not flip between q and -q
-        for k in range(1, len(quat)):
-            if np.dot(quat[k], quat[k - 1]) < 0:
-                quat[k] = -quat[k]
-        pose_g = np.concatenate([pos, quat], axis=1)
-        drot = (rots[1:] * rots[:-1].inv()).as_rotvec()
-        action = np.concatenate([pos[1:] - pos[:-1], drot], axis=1)
-    else:
-        pose_g = pos
-        action = pos[1:] - pos[:-1]
-
-    # gripper: held
-    grip = gv[np.searchsorted(tg, grid + tol, side="right") - 1, 0]
+    image = _images_at(frames, tv, steps, cfg)
+    pose_g, action = _pose_and_action(tp, pv, grid)
+    tol = 1e-9  # a sample stamped exactly at t_k counts as at or before it despite rounding
+    grip = gv[np.searchsorted(tg, grid + tol, side="right") - 1, 0]  # held
     state = np.concatenate([pose_g[:-1], grip[:-1, None]], axis=1)
     if cfg.gripper_in_action:
         action = np.concatenate([action, grip[1:, None]], axis=1)
-
-    # audio: resample the whole stream once, then take the episode's span on the new grid
-    out_rate = int(cfg.audio_rate) if cfg.audio_rate is not None else arate
-    if out_rate <= 0:
-        raise SyncError(f"SyncConfig.audio_rate must be a positive int, got {cfg.audio_rate!r}")
-    if out_rate != arate:
-        import torch
-        import torchaudio.functional as AF
-
-        stream = AF.resample(torch.from_numpy(stream), arate, out_rate).numpy()
-    first = max(0, int(_first_at_or_after(np.array([t0 - max(cfg.audio_pre_roll, 0.0)]), a0, out_rate)[0]))
-    ends = _first_at_or_after(grid, a0, out_rate)
-    last = min(int(ends[-1]), stream.shape[1])  # audio up to the last grid point: the whole of the last step
-    audio_ep = np.ascontiguousarray(stream[:, first:last], dtype=np.float32)
-    audio_index = np.clip(ends[:-1] - first, 0, audio_ep.shape[1]).astype(np.int64)
-
+    audio_ep, audio_index, out_rate = _audio_span(stream, arate, a0, grid, cfg)
     info = {
         "source": "real",
         "control_rate": rate,
@@ -383,3 +301,97 @@ def synchronize(
         t0=float(t0),
         info=info,
     )
+
+
+def _checked_streams(video: Stream, pose: Stream, gripper: Stream, lat: dict[str, float]):
+    """((event times, frames), (times, poses), (times, gripper [N, 1])), each checked for shape and values."""
+    tv = _times(video.timestamps, "video") - lat["video"]
+    tp = _times(pose.timestamps, "pose") - lat["pose"]
+    tg = _times(gripper.timestamps, "gripper") - lat["gripper"]
+    frames = np.asarray(video.values)
+    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3:
+        raise SyncError(f"video: frames must be uint8 [N, H, W, 3], got {frames.dtype} {list(frames.shape)}")
+    if frames.shape[0] != tv.size:
+        raise SyncError(f"video: {frames.shape[0]} frames but {tv.size} timestamps")
+    pv = np.asarray(pose.values, dtype=np.float64)
+    if pv.ndim != 2 or pv.shape[1] not in (3, 7) or pv.shape[0] != tp.size:
+        raise SyncError(f"pose: values must be [N, 3] or [N, 7] with N = {tp.size} timestamps, got {list(pv.shape)}")
+    gv = np.asarray(gripper.values, dtype=np.float64).reshape(len(gripper.values), -1)
+    if gv.shape != (tg.size, 1):
+        raise SyncError(f"gripper: values must be [N] or [N, 1] with N = {tg.size} timestamps, got {list(gv.shape)}")
+    for name, v in (("pose", pv), ("gripper", gv)):
+        if not np.all(np.isfinite(v)):
+            raise SyncError(f"{name}: sample {int(np.argwhere(~np.isfinite(v))[0, 0])} is not finite")
+    return (tv, frames), (tp, pv), (tg, gv)
+
+
+def _common_grid(tv: np.ndarray, tp: np.ndarray, tg: np.ndarray, a0: float, a_last: float, rate: float) -> np.ndarray:
+    """The control grid on the common span: every stream has a sample at or before its first point and at or
+    after its last."""
+    t0 = max(tv[0], tp[0], tg[0], a0)
+    t_end = min(tv[-1], tp[-1], tg[-1], a_last)
+    n_grid = int(math.floor((t_end - t0) * rate + 1e-9)) + 1 if t_end >= t0 else 0
+    if n_grid < 2:
+        raise SyncError(
+            f"the streams overlap for {max(t_end - t0, 0):.3f} s, less than one control step ({1 / rate:.3f} s): "
+            f"after latency correction video covers [{tv[0]:.3f}, {tv[-1]:.3f}], audio [{a0:.3f}, {a_last:.3f}], "
+            f"pose [{tp[0]:.3f}, {tp[-1]:.3f}], gripper [{tg[0]:.3f}, {tg[-1]:.3f}] s"
+        )
+    return t0 + np.arange(n_grid) / rate
+
+
+def _images_at(frames: np.ndarray, tv: np.ndarray, steps: np.ndarray, cfg: SyncConfig) -> np.ndarray:
+    tol = 1e-9  # a frame stamped exactly at t_k counts as at or before it despite rounding
+    prev = np.searchsorted(tv, steps + tol, side="right") - 1
+    if cfg.image_mode == "previous":
+        idx = prev
+    elif cfg.image_mode == "nearest":
+        nxt = np.minimum(prev + 1, tv.size - 1)
+        idx = np.where(np.abs(tv[nxt] - steps) < np.abs(steps - tv[prev]), nxt, prev)
+    else:
+        raise SyncError(f"SyncConfig.image_mode must be 'previous' or 'nearest', got {cfg.image_mode!r}")
+    image = frames[idx]
+    if cfg.image_size is not None and tuple(cfg.image_size) != tuple(image.shape[1:3]):
+        image = _resize_frames(image, cfg.image_size)
+    return image
+
+
+def _pose_and_action(tp: np.ndarray, pv: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose at every grid point (position linear, orientation by slerp) and the change to the next one."""
+    pos = np.stack([np.interp(grid, tp, pv[:, j]) for j in range(3)], axis=1)
+    if pv.shape[1] != 7:
+        return pos, pos[1:] - pos[:-1]
+    from scipy.spatial.transform import Rotation, Slerp
+
+    norms = np.linalg.norm(pv[:, 3:], axis=1)
+    if np.any(np.abs(norms - 1) > 1e-3):
+        raise SyncError(f"pose: quaternion {int(np.argmax(np.abs(norms - 1) > 1e-3))} is not unit length")
+    rots = Slerp(tp, Rotation.from_quat(pv[:, 3:]))(np.clip(grid, tp[0], tp[-1]))
+    quat = rots.as_quat()
+    # keep the sign continuous so the state does not flip between q and -q
+    for k in range(1, len(quat)):
+        if np.dot(quat[k], quat[k - 1]) < 0:
+            quat[k] = -quat[k]
+    drot = (rots[1:] * rots[:-1].inv()).as_rotvec()
+    return np.concatenate([pos, quat], axis=1), np.concatenate([pos[1:] - pos[:-1], drot], axis=1)
+
+
+def _audio_span(stream: np.ndarray, arate: int, a0: float, grid: np.ndarray,
+                cfg: SyncConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """(the episode's audio, audio_index, its rate): the whole stream resampled once, then the episode's span
+    (from the pre-roll before the first step to the last grid point) taken on the new grid."""
+    out_rate = int(cfg.audio_rate) if cfg.audio_rate is not None else arate
+    if out_rate <= 0:
+        raise SyncError(f"SyncConfig.audio_rate must be a positive int, got {cfg.audio_rate!r}")
+    if out_rate != arate:
+        import torch
+        import torchaudio.functional as AF
+
+        stream = AF.resample(torch.from_numpy(stream), arate, out_rate).numpy()
+    t0 = grid[0]
+    first = max(0, int(_first_at_or_after(np.array([t0 - max(cfg.audio_pre_roll, 0.0)]), a0, out_rate)[0]))
+    ends = _first_at_or_after(grid, a0, out_rate)
+    last = min(int(ends[-1]), stream.shape[1])  # audio up to the last grid point: the whole of the last step
+    audio_ep = np.ascontiguousarray(stream[:, first:last], dtype=np.float32)
+    audio_index = np.clip(ends[:-1] - first, 0, audio_ep.shape[1]).astype(np.int64)
+    return audio_ep, audio_index, out_rate
