@@ -178,22 +178,7 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
         log.warning("the rig's sync.control_rate is %s Hz, the policy runs at %s Hz", rig.sync.control_rate, rate)
     dev = devices or open_rig(rig, control_rate=rate, image_size=spec.observation.image_size, clock=clock,
                               audio_backend=audio_backend)
-    report = None
-    if rig.kind == "sim":
-        from ..experiments.evaluate import EvalReport, episode_outcome
-        from ..sim.scenarios import scenario_set
-        from .sim_rig import SimEpisodes
-
-        scenarios = list(scenario_set(rig.sim.setting) if scenarios is None else scenarios)
-        n = episodes or rig.sim.episodes
-        scenarios = scenarios[:n] if n else scenarios
-        plan = SimEpisodes(rig.sim.setting, scenarios)
-        n_episodes = len(scenarios)
-        report = EvalReport(rig.sim.setting)
-        max_steps = max_steps or (1 << 30)  # the env's own limit ends the episode
-    else:
-        n_episodes = episodes or 1
-        max_steps = max_steps or int(60 * rate)
+    plan, report, n_episodes, max_steps = _episode_plan(rig, scenarios, episodes, max_steps, rate)
     choice = inference_precision(spec.training.precision, device, precision)
     cls = AsyncPolicyRunner if use_async else PolicyRunner
     kwargs: dict[str, Any] = {"control_rate": rate} if use_async else {}
@@ -216,12 +201,7 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
             outcome: dict[str, Any] = {"episode": i, "steps": steps}
             if dev.sim is not None:
                 assert report is not None  # a sim rig's run has its report
-                watch = dev.sim.watch
-                record = episode_outcome(dev.sim.env, plan.scenario(i), dev.sim.info, steps,
-                                         watch.first_in_view_step, watch.first_side)
-                outcome.update(scenario=record.scenario, seed=record.seed, success=record.success,
-                               precise_success=record.precise_success)
-                report.episodes.append(record)
+                outcome.update(_sim_outcome(dev, plan.scenario(i), steps, report))
             result.episodes.append(outcome)
             result.runner_stats.append(runner.stats().as_dict())
             log.info("episode %d: %s", i, outcome)
@@ -230,14 +210,45 @@ def run_policy(policy, rig, *, use_async: bool = False, device: str = "cpu", epi
         raise
     finally:
         result.clamped = dev.arm.stats.clamped_speed + dev.arm.stats.clamped_workspace
-        loop.streams.close()
         if hasattr(runner, "close"):
             runner.close()
-        try:
-            dev.arm.close()
-        except Exception as exc:  # noqa: BLE001
-            log.error("closing the arm: %s", exc)
+        _close(dev, loop)
     return result
+
+
+def _episode_plan(rig, scenarios: list | None, episodes: int | None, max_steps: int | None, rate: float):
+    """(the sim rig's episodes or None, its report or None, how many episodes, the step limit of each)."""
+    if rig.kind != "sim":
+        return None, None, episodes or 1, max_steps or int(60 * rate)
+    from ..experiments.evaluate import EvalReport
+    from ..sim.scenarios import scenario_set
+    from .sim_rig import SimEpisodes
+
+    scenarios = list(scenario_set(rig.sim.setting) if scenarios is None else scenarios)
+    n = episodes or rig.sim.episodes
+    scenarios = scenarios[:n] if n else scenarios
+    # the env's own limit ends a sim episode
+    return SimEpisodes(rig.sim.setting, scenarios), EvalReport(rig.sim.setting), len(scenarios), max_steps or (1 << 30)
+
+
+def _sim_outcome(dev: RigDevices, scenario, steps: int, report) -> dict[str, Any]:
+    """A sim episode's record, added to ``report``; returns what the run's outcome line shows of it."""
+    from ..experiments.evaluate import episode_outcome
+
+    watch = dev.sim.watch
+    record = episode_outcome(dev.sim.env, scenario, dev.sim.info, steps, watch.first_in_view_step, watch.first_side)
+    report.episodes.append(record)
+    return {"scenario": record.scenario, "seed": record.seed, "success": record.success,
+            "precise_success": record.precise_success}
+
+
+def _close(dev: RigDevices, loop: ControlLoop) -> None:
+    """The streams, then the arm; an arm that fails to close is logged, not raised over the run's own error."""
+    loop.streams.close()
+    try:
+        dev.arm.close()
+    except Exception as exc:  # noqa: BLE001
+        log.error("closing the arm: %s", exc)
 
 
 # -- recording -----------------------------------------------------------------------------------------------------
@@ -309,98 +320,124 @@ def record_demonstrations(rig, out, *, episodes: int = 1, scripted: bool = False
 
     Teleoperated (default): nothing is sent to the arm; it is moved by hand or by a teleoperation device while the
     streams are recorded. ``scripted``: the simulator's scripted expert drives a sim rig (a real rig's scripted
-    motions are task-specific: pass your own through the loop's Python API).
+    motions are task-specific: pass your own through the loop's Python API). An episode stopped by an error
+    (Ctrl-C too) is saved as partial unless ``discard_partial``; the raised exception carries the
+    :class:`RecordResult` as ``record_result``.
     """
-    from ..data.store import EpisodeStore
-    from ..data.sync import SyncError
-
-    cfg = sync_config(rig)
+    cfg = _recording_sync_config(rig)
     rate_ctrl = float(cfg.control_rate)
-    # the loop reads the pose once per tick: a gap of one tick (plus jitter) is no dropout
-    gaps = {"video": 0.1, "pose": 0.05, "gripper": 0.2, **cfg.max_gap}
-    cfg.max_gap = {**gaps, **{k: max(gaps[k], 1.5 / rate_ctrl) for k in ("pose", "gripper")}}
     if scripted and rig.kind != "sim":
         raise RigError(f"{rig_source(rig)}: --scripted drives the simulator's expert; a real rig records "
                        "teleoperated demonstrations")
     image_size = rig.sim.image_size or 224 if rig.kind == "sim" else None
     dev = devices or open_rig(rig, control_rate=rate_ctrl, image_size=image_size or 224, clock=clock,
                               audio_backend=audio_backend)
-    audio_rate = int(cfg.audio_rate or dev.audio.rate)
     quat = rig.kind == "real"  # real arms report an orientation; the simulated tip has none
     out = Path(out)
-    if cfg.image_size is not None:
-        image_size = tuple(cfg.image_size)
-    elif image_size is not None:
-        image_size = (image_size, image_size)
-    if out.exists():
-        store = EpisodeStore.open(out, mode="a")
-    else:
-        store = EpisodeStore.create(out, _store_meta(rig, audio_rate, image_size, quat))
+    store = _open_store(out, rig, int(cfg.audio_rate or dev.audio.rate), cfg.image_size or image_size, quat)
     rec = EpisodeRecorder()
     loop = ControlLoop(dev, rate=rate_ctrl, state_dim=7 if quat else 3, latency=latencies(rig), tap=rec,
                        startup_timeout_s=getattr(rig, "startup_timeout_s", 5.0))
-    result = RecordResult()
     if max_steps is None:
         max_steps = (1 << 30) if rig.kind == "sim" else int(30 * rate_ctrl)
-    expert = None
-    if scripted:
-        from ..sim.expert import ScriptedExpert
-
-        expert = ScriptedExpert()
-    from .sim_rig import SimEpisodes
-
-    plan = SimEpisodes(rig.sim.setting, seed=seed) if rig.kind == "sim" else None
-
-    def save(info: dict) -> int:
-        ep = rec.synchronized(cfg, dev.audio.rate)
-        ep.info.update(info)
-        return ep.append_to(store)
-
+    episode = _RecordedEpisode(rig, dev, loop, rec, cfg, store, scripted, seed)
+    result = RecordResult()
     i = 0
     try:
         loop.streams.start()
         for i in range(episodes):
-            loop.streams.reset_episode()
-            rec.clear()
-            info = {"rig": rig.name, "partial": False}
-            if dev.sim is not None:
-                assert plan is not None  # a sim rig's episodes come from its plan
-                sc = plan.scenario(i)
-                dev.sim.begin(sc)
-                info.update(seed=int(sc.seed), scenario=sc.name or str(sc.seed), clock_side=sc.clock_side)
-                if expert is not None:
-                    expert.reset(sc.seed)
-            elif prompt is not None:
-                prompt(i)
-            act = (lambda obs: expert.act(dev.sim.env)) if expert is not None else (lambda obs: None)
-            steps = loop.episode(act, max_steps)
-            dev.arm.stop()
-            if dev.sim is not None:
-                info.update(success=bool(dev.sim.info.get("success")), env_steps=steps)
-            result.saved.append(save(info))
+            result.saved.append(episode.record(i, max_steps, prompt))
             log.info("episode %d saved as store episode %d", i, result.saved[-1])
             if after_episode is not None:
                 after_episode(i, dev)
     except BaseException as exc:
         reason = f"{type(exc).__name__}: {exc}"
         safe_stop(dev, reason)
-        if discard_partial:
-            result.discarded = True
-            log.warning("episode %d discarded (discard_partial); %d finished episode(s) are in %s", i,
-                        len(result.saved), out)
-        else:
-            try:
-                result.partial = save({"rig": rig.name, "partial": True, "stop_reason": reason})
-                log.warning("episode %d saved as partial (store episode %d)", i, result.partial)
-            except SyncError as sync_exc:
-                result.discarded = True
-                log.warning("episode %d discarded: too little recorded to synchronise (%s)", i, sync_exc)
+        _keep_partial(episode, result, i, reason, discard_partial, out)
         exc.record_result = result  # type: ignore[attr-defined]  # what was kept, for the caller that catches (any exception, Ctrl-C too)
         raise
     finally:
-        loop.streams.close()
-        try:
-            dev.arm.close()
-        except Exception as exc:  # noqa: BLE001
-            log.error("closing the arm: %s", exc)
+        _close(dev, loop)
     return result
+
+
+def _recording_sync_config(rig):
+    """The rig's sync settings, with the pose and gripper gaps widened to a tick and a half: the loop reads the
+    pose once per tick, so a gap of one tick (plus jitter) is no dropout."""
+    cfg = sync_config(rig)
+    rate_ctrl = float(cfg.control_rate)
+    gaps = {"video": 0.1, "pose": 0.05, "gripper": 0.2, **cfg.max_gap}
+    cfg.max_gap = {**gaps, **{k: max(gaps[k], 1.5 / rate_ctrl) for k in ("pose", "gripper")}}
+    return cfg
+
+
+def _open_store(out: Path, rig, audio_rate: int, image_size, quat: bool):
+    from ..data.store import EpisodeStore
+
+    if out.exists():
+        return EpisodeStore.open(out, mode="a")
+    size = tuple(image_size) if isinstance(image_size, (list, tuple)) else (
+        (image_size, image_size) if image_size is not None else None)
+    return EpisodeStore.create(out, _store_meta(rig, audio_rate, size, quat))
+
+
+class _RecordedEpisode:
+    """One demonstration at a time: the scene set up (a sim rig's scenario), the loop run, the episode saved."""
+
+    def __init__(self, rig, dev: RigDevices, loop: ControlLoop, rec: EpisodeRecorder, cfg, store, scripted: bool,
+                 seed: int):
+        from .sim_rig import SimEpisodes
+
+        self.rig, self.dev, self.loop, self.rec, self.cfg, self.store = rig, dev, loop, rec, cfg, store
+        self.expert = None
+        if scripted:
+            from ..sim.expert import ScriptedExpert
+
+            self.expert = ScriptedExpert()
+        self.plan = SimEpisodes(rig.sim.setting, seed=seed) if rig.kind == "sim" else None
+
+    def record(self, i: int, max_steps: int, prompt: Callable[[int], None] | None) -> int:
+        """Episode ``i``, recorded and saved; returns its index in the store. ``prompt(i)`` (a real rig) waits for
+        the operator once the streams are reset."""
+        dev, expert = self.dev, self.expert
+        self.loop.streams.reset_episode()
+        self.rec.clear()
+        info: dict[str, Any] = {"rig": self.rig.name, "partial": False}
+        if dev.sim is not None:
+            assert self.plan is not None  # a sim rig's episodes come from its plan
+            sc = self.plan.scenario(i)
+            dev.sim.begin(sc)
+            info.update(seed=int(sc.seed), scenario=sc.name or str(sc.seed), clock_side=sc.clock_side)
+            if expert is not None:
+                expert.reset(sc.seed)
+        elif prompt is not None:
+            prompt(i)
+        act = (lambda obs: expert.act(dev.sim.env)) if expert is not None else (lambda obs: None)
+        steps = self.loop.episode(act, max_steps)
+        dev.arm.stop()
+        if dev.sim is not None:
+            info.update(success=bool(dev.sim.info.get("success")), env_steps=steps)
+        return self.save(info)
+
+    def save(self, info: dict) -> int:
+        ep = self.rec.synchronized(self.cfg, self.dev.audio.rate)
+        ep.info.update(info)
+        return ep.append_to(self.store)
+
+
+def _keep_partial(episode: _RecordedEpisode, result: RecordResult, i: int, reason: str, discard: bool,
+                  out: Path) -> None:
+    """After an error in episode ``i``: save what it recorded as a partial episode, or discard it."""
+    from ..data.sync import SyncError
+
+    if discard:
+        result.discarded = True
+        log.warning("episode %d discarded (discard_partial); %d finished episode(s) are in %s", i,
+                    len(result.saved), out)
+        return
+    try:
+        result.partial = episode.save({"rig": episode.rig.name, "partial": True, "stop_reason": reason})
+        log.warning("episode %d saved as partial (store episode %d)", i, result.partial)
+    except SyncError as sync_exc:
+        result.discarded = True
+        log.warning("episode %d discarded: too little recorded to synchronise (%s)", i, sync_exc)
