@@ -135,14 +135,25 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
            interleaved: Interleaved | None = None,
            measured: tuple[MachineFloors, MachineFloors] | None = None,
            sim_note: str = "Not run.") -> tuple[str, list[dict]]:
-    f = floors
+    """docs/performance.md's text and performance.csv's rows, one section after another."""
+    lines = _machine_section(floors, command, seconds, measured)
+    csv_rows: list[dict] = []
+    for section in (_chunk_section(timings), _train_section(timings), _lerobot_section(timings, lerobot, lerobot_note),
+                    _interleaved_section(interleaved), _sim_section(sims, sim_note)):
+        lines += section[0]
+        csv_rows += section[1]
+    return "\n".join(lines) + "\n", csv_rows
+
+
+def _machine_section(f: MachineFloors, command: str, seconds: float,
+                     measured: tuple[MachineFloors, MachineFloors] | None) -> list[str]:
     start, end = measured if measured is not None else (f, f)
 
     def seen(attr: str, digits: int = 0) -> str:
         a, b = getattr(start, attr), getattr(end, attr)
         return f"{getattr(f, attr):.{digits}f}" + (f" (start {a:.{digits}f}, end {b:.{digits}f})" if measured else "")
 
-    lines = [
+    return [
         "# Performance",
         "",
         f"Written by `{command}` on {date.today().isoformat()} in {seconds:.0f} s. Every figure below was measured in "
@@ -166,6 +177,11 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         "Each rate was measured at the start and at the end of the run; the floors use the faster of the two, so a "
         "slow moment of the machine never makes a ratio to its floor look better.",
         "",
+    ]
+
+
+def _chunk_section(timings: list[SpecTiming]) -> tuple[list[str], list[dict]]:
+    lines = [
         "## Action chunk at batch 1, by part",
         "",
         "Floor = max(FLOPs / the GEMM rate of the precision used, weight bytes / read bandwidth); the head reads its "
@@ -184,7 +200,12 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
                          f"{p.floor_ms:.1f} | {_fmt(p.ratio, 2)} |")
             csv_rows.append({"section": "chunk", "spec": t.spec, "precision": t.precision, "part": p.part,
                              "value": round(p.ms, 3), "unit": "ms", "floor": round(p.floor_ms, 3)})
-    lines += ["", "## Training throughput", "",
+    return lines, csv_rows
+
+
+def _train_section(timings: list[SpecTiming]) -> tuple[list[str], list[dict]]:
+    csv_rows: list[dict] = []
+    lines = ["", "## Training throughput", "",
               "One optimizer step: forward loss, backward, gradient clipping, AdamW, EMA. Floor = 3 x forward FLOPs / "
               "the GEMM rate.", "",
               "| spec | precision | batch | s / step | samples / s | floor s / step | x floor |",
@@ -197,7 +218,12 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         csv_rows.append({"section": "train", "spec": t.spec, "precision": t.precision, "part": f"batch {t.train_batch}",
                          "value": round(t.train_samples_per_s, 3), "unit": "samples/s",
                          "floor": round(t.train_batch / t.train_floor_s, 3)})
-    lines += ["", "## Side by side with LeRobot", ""]
+    return lines, csv_rows
+
+
+def _lerobot_section(timings: list[SpecTiming], lerobot: dict | None, lerobot_note: str) -> tuple[list[str], list[dict]]:
+    csv_rows: list[dict] = []
+    lines = ["", "## Side by side with LeRobot", ""]
     equiv = [t for t in timings if t.spec == LEROBOT_EQUIVALENT["name"]]
     if lerobot is None:
         lines.append(f"Not run: {lerobot_note}")
@@ -219,23 +245,35 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
                 csv_rows.append({"section": "lerobot", "spec": t.spec, "precision": t.precision,
                                  "part": "train speed-up", "value": round(t.train_samples_per_s / lr_sps, 3),
                                  "unit": "x", "floor": ""})
-    if interleaved is not None and interleaved.lerobot:
-        n = len(interleaved.lerobot)
-        lines += ["", f"Chunk at batch 1 taken in turn: in each of {n} rounds, every variant of ours (medians of the "
-                  "repeats), then LeRobot's (a fresh probe, chunk only), less than a minute apart. The speed-up is the "
-                  "median of the rounds' ratios, with their range; it is the figure to compare with LeRobot, since "
-                  "the machine's speed drifts between the table above and the probe's run.", "",
-                  "| precision (ours) | ours ms | LeRobot ms | speed-up | range over rounds |",
-                  "| --- | ---: | ---: | ---: | --- |"]
-        lr_ms = median(interleaved.lerobot)
-        for label, times in interleaved.ours.items():
-            ratios = interleaved.ratios(label)
-            mid, ours_ms = median(ratios), median(times)
-            lines.append(f"| {label} | {ours_ms:.0f} | {lr_ms:.0f} | **{mid:.2f}x** | {min(ratios):.2f}x - "
-                         f"{max(ratios):.2f}x |")
-            csv_rows.append({"section": "lerobot", "spec": LEROBOT_EQUIVALENT["name"], "precision": label,
-                             "part": "chunk speed-up, interleaved", "value": round(mid, 3), "unit": "x", "floor": ""})
-    lines += ["", "## Simulator", ""]
+    return lines, csv_rows
+
+
+def _interleaved_section(interleaved: Interleaved | None) -> tuple[list[str], list[dict]]:
+    lines: list[str] = []
+    csv_rows: list[dict] = []
+    if interleaved is None or not interleaved.lerobot:
+        return lines, csv_rows
+    n = len(interleaved.lerobot)
+    lines += ["", f"Chunk at batch 1 taken in turn: in each of {n} rounds, every variant of ours (medians of the "
+              "repeats), then LeRobot's (a fresh probe, chunk only), less than a minute apart. The speed-up is the "
+              "median of the rounds' ratios, with their range; it is the figure to compare with LeRobot, since "
+              "the machine's speed drifts between the table above and the probe's run.", "",
+              "| precision (ours) | ours ms | LeRobot ms | speed-up | range over rounds |",
+              "| --- | ---: | ---: | ---: | --- |"]
+    lr_ms = median(interleaved.lerobot)
+    for label, times in interleaved.ours.items():
+        ratios = interleaved.ratios(label)
+        mid, ours_ms = median(ratios), median(times)
+        lines.append(f"| {label} | {ours_ms:.0f} | {lr_ms:.0f} | **{mid:.2f}x** | {min(ratios):.2f}x - "
+                     f"{max(ratios):.2f}x |")
+        csv_rows.append({"section": "lerobot", "spec": LEROBOT_EQUIVALENT["name"], "precision": label,
+                         "part": "chunk speed-up, interleaved", "value": round(mid, 3), "unit": "x", "floor": ""})
+    return lines, csv_rows
+
+
+def _sim_section(sims: list[tuple[str, float]], sim_note: str) -> tuple[list[str], list[dict]]:
+    csv_rows: list[dict] = []
+    lines = ["", "## Simulator", ""]
     if not sims:
         lines.append(sim_note)
     else:
@@ -244,7 +282,7 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
         lines.append(f"| {label} | {sps:.0f} | {sps / 20:.1f} |")
         csv_rows.append({"section": "sim", "spec": "", "precision": "", "part": label, "value": round(sps, 1),
                          "unit": "steps/s", "floor": ""})
-    return "\n".join(lines) + "\n", csv_rows
+    return lines, csv_rows
 
 
 def check_bench_device(device: str) -> torch.device:
