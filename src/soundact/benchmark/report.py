@@ -304,10 +304,46 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
     """Everything in one process; the LeRobot probe (if asked) runs last, alone. ``paper_train_batch`` defaults to
     8 on a CPU (the paper spec's 64 takes minutes a step there) and to the spec's own batch on a GPU."""
     dev = check_bench_device(device)
-    cpu = dev.type == "cpu"
     t0 = time.time()
     log(f"measuring the floors of {dev} ...")
     floors = measure_floors(dev)
+    timings = _spec_timings(dev, floors, repeats=repeats, paper_train_batch=paper_train_batch, quick=quick, log=log)
+    sims: list[tuple[str, float]] = []
+    sim_note = "Not run (`--no-sim`)."
+    if simulator:
+        log("simulator ...")
+        try:
+            sims = sim_speed(60 if quick else 150)
+        except (ImportError, RuntimeError, OSError) as exc:  # no MuJoCo, no EGL: the other figures still count
+            sim_note = f"Not run: {type(exc).__name__}: {exc}"
+            log(f"the simulator could not run ({type(exc).__name__}: {exc}); the report is written without it")
+    log("the machine's floors again ...")
+    at_start, at_end = floors, measure_floors(dev)
+    floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
+    for t in timings:
+        t.refloor(floors)
+    interleaved: Interleaved | None = None
+    lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
+    if lerobot_python:
+        equiv = resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent")
+        log("LeRobot's DiffusionPolicy, from its own environment ...")
+        try:
+            lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size, str(dev)))
+            if not quick:
+                interleaved = interleaved_chunks(equiv, lerobot_python, rounds, repeats, log, dev)
+        except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
+            note = f"the probe did not give a result: {exc}"
+    command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
+    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved,
+                      measured=(at_start, at_end), sim_note=sim_note)
+    _write_report(Path(out_md), out_csv, md, rows, {"floors": floors.as_dict(), "lerobot": lerobot})
+    return md
+
+
+def _spec_timings(dev: torch.device, floors: MachineFloors, *, repeats: int, paper_train_batch: int | None,
+                  quick: bool, log) -> list[SpecTiming]:
+    """Each spec at each precision the device runs; then (not ``quick``) the int8 head and the compiled step."""
+    cpu = dev.type == "cpu"
     paper = load_spec("ours")
     specs: list[tuple[PolicySpec, int | None]] = [
         (load_spec("ours", "cpu"), None),
@@ -339,41 +375,16 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             log(f"{spec.name} ({chosen}, compiled int8 head): compiling, then chunk parts ...")
             timings.append(bench_spec(spec, floors, precision=chosen, train_batch=None, repeats=repeats,
                                       head_weights="int8", compiled=True))
-    sims: list[tuple[str, float]] = []
-    sim_note = "Not run (`--no-sim`)."
-    if simulator:
-        log("simulator ...")
-        try:
-            sims = sim_speed(60 if quick else 150)
-        except (ImportError, RuntimeError, OSError) as exc:  # no MuJoCo, no EGL: the other figures still count
-            sim_note = f"Not run: {type(exc).__name__}: {exc}"
-            log(f"the simulator could not run ({type(exc).__name__}: {exc}); the report is written without it")
-    log("the machine's floors again ...")
-    at_start, at_end = floors, measure_floors(dev)
-    floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
-    for t in timings:
-        t.refloor(floors)
-    interleaved: Interleaved | None = None
-    lerobot, note = None, "pass `--lerobot PYTHON` (an interpreter with lerobot 0.4.4 installed; see docs/performance-lerobot.md)."
-    if lerobot_python:
-        equiv = resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent")
-        log("LeRobot's DiffusionPolicy, from its own environment ...")
-        try:
-            lerobot = run_lerobot(lerobot_python, lerobot_config(equiv, repeats, equiv.training.batch_size, str(dev)))
-            if not quick:
-                interleaved = interleaved_chunks(equiv, lerobot_python, rounds, repeats, log, dev)
-        except (RuntimeError, OSError, subprocess.TimeoutExpired, json.JSONDecodeError) as exc:
-            note = f"the probe did not give a result: {exc}"
-    command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
-    md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved,
-                      measured=(at_start, at_end), sim_note=sim_note)
-    out_md = Path(out_md)
+    return timings
+
+
+def _write_report(out_md: Path, out_csv: str | Path | None, md: str, rows: list[dict], extra: dict) -> None:
+    """performance.md, its CSV (beside it unless ``out_csv``) and its JSON (the floors, LeRobot's raw figures)."""
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text(md)
-    out_csv = Path(out_csv) if out_csv else out_md.with_suffix(".csv")
-    with open(out_csv, "w", newline="") as fh:
+    csv_path = Path(out_csv) if out_csv else out_md.with_suffix(".csv")
+    with open(csv_path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["section", "spec", "precision", "part", "value", "unit", "floor"])
         w.writeheader()
         w.writerows(rows)
-    (out_md.with_suffix(".json")).write_text(json.dumps({"floors": floors.as_dict(), "lerobot": lerobot}, indent=2))
-    return md
+    (out_md.with_suffix(".json")).write_text(json.dumps(extra, indent=2))
