@@ -272,7 +272,6 @@ def evaluate(
     then its own.
     """
     from ..sim import RingOffEnv
-    from ..sim.env import CONTROL_RATE
     from ..sim.scenarios import scenario_set
     from ..sim.sounds import FS as SIM_AUDIO_RATE
 
@@ -293,28 +292,36 @@ def evaluate(
     report = EvalReport(setting)
     try:
         for i, sc in enumerate(tqdm(scenarios, desc=f"eval {setting}", disable=not progress, unit="ep")):
-            obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-            runner.reset()
-            # the video: each frame with the audio block the policy heard with it
-            frames = [obs["image"]] if (video and i == 0) else None
-            sound = [obs["audio"]] if frames is not None else []
-            steps, done = 0, False
-            watch = EpisodeWatch(env, info)
-            while not done:
-                obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
-                steps += 1
-                done = terminated or truncated
-                watch.step(env, info, steps)
-                if frames is not None:
-                    frames.append(obs["image"])
-                    sound.append(obs["audio"])
-            report.episodes.append(episode_outcome(env, sc, info, steps, watch.first_in_view_step, watch.first_side))
-            if frames is not None and video:  # (frames are kept only with a video path)
-                written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
-                log.info("episode video: %s", written)
+            report.episodes.append(_play_episode(env, runner, sc, video if i == 0 else None))
     finally:
         env.close()
     return report
+
+
+def _play_episode(env, runner: PolicyRunner, sc, video: str | Path | None):
+    """One scenario to its end; its outcome. With ``video``, the episode is saved there: each frame with the
+    audio block the policy heard with it."""
+    from ..sim.env import CONTROL_RATE
+    from ..sim.sounds import FS as SIM_AUDIO_RATE
+
+    obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
+    runner.reset()
+    frames, sound = ([obs["image"]], [obs["audio"]]) if video else ([], [])
+    steps, done = 0, False
+    watch = EpisodeWatch(env, info)
+    while not done:
+        obs, _, terminated, truncated, info = env.step(runner.select_action(obs))
+        steps += 1
+        done = terminated or truncated
+        watch.step(env, info, steps)
+        if video:
+            frames.append(obs["image"])
+            sound.append(obs["audio"])
+    outcome = episode_outcome(env, sc, info, steps, watch.first_in_view_step, watch.first_side)
+    if video:
+        written = save_video(frames, video, fps=CONTROL_RATE, audio=sound, audio_rate=SIM_AUDIO_RATE)
+        log.info("episode video: %s", written)
+    return outcome
 
 
 def write_report(report: EvalReport, path: str | Path) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -141,32 +141,13 @@ def collect(
     """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store. ``memory_mix``: the share of
     episodes drawn from the memory settings instead of ``setting`` (0: none, today's data). ``sides``: ``alternate``
     (left, right, left, ...: balanced) or ``random`` (each seed draws its side)."""
-    from ..data.store import EpisodeStore
-
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise CollectError(f"episodes must be a positive int, got {episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise CollectError(f"seed must be a non-negative int, got {seed!r}")
-    if setting not in SETTINGS:
-        raise CollectError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
-    if sides not in SIDE_MODES:
-        raise CollectError(f"sides must be one of {', '.join(SIDE_MODES)}, got {sides!r}")
-    if isinstance(memory_mix, bool) or not isinstance(memory_mix, (int, float)) or not 0.0 <= memory_mix <= 1.0:
-        raise CollectError(f"memory_mix must be a share in [0, 1], got {memory_mix!r}")
+    _check_collect_args(episodes, seed, setting, sides, memory_mix)
     env_kwargs = dict(env_kwargs or {})
     out = Path(out)
     meta = dataset_meta(image_size, seed, setting, env_kwargs, sides, memory_mix)
     # build the env first: bad options fail before anything is written
     env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
-    if out.exists():
-        if out.is_dir() and not any(out.iterdir()):
-            out.rmdir()  # an empty folder: start a new store in it
-            store = EpisodeStore.create(out, meta)
-        else:
-            store = EpisodeStore.open(out, mode="a")
-            _check_compatible(out, store.meta, meta)
-    else:
-        store = EpisodeStore.create(out, meta)
+    store = _open_or_create(out, meta)
     start = store.num_episodes
     if start >= episodes:
         env.close()
@@ -192,3 +173,30 @@ def collect(
             bar.close()
         env.close()
     return store
+
+
+def _check_collect_args(episodes: Any, seed: Any, setting: Any, sides: Any, memory_mix: Any) -> None:
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise CollectError(f"episodes must be a positive int, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CollectError(f"seed must be a non-negative int, got {seed!r}")
+    if setting not in SETTINGS:
+        raise CollectError(f"setting must be one of {', '.join(SETTINGS)}, got {setting!r}")
+    if sides not in SIDE_MODES:
+        raise CollectError(f"sides must be one of {', '.join(SIDE_MODES)}, got {sides!r}")
+    if isinstance(memory_mix, bool) or not isinstance(memory_mix, (int, float)) or not 0.0 <= memory_mix <= 1.0:
+        raise CollectError(f"memory_mix must be a share in [0, 1], got {memory_mix!r}")
+
+
+def _open_or_create(out: Path, meta: dict):
+    """The store to complete (its meta must match this collection's), or a new one (an empty folder counts as none)."""
+    from ..data.store import EpisodeStore
+
+    if out.exists():
+        if out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # an empty folder: start a new store in it
+            return EpisodeStore.create(out, meta)
+        store = EpisodeStore.open(out, mode="a")
+        _check_compatible(out, store.meta, meta)
+        return store
+    return EpisodeStore.create(out, meta)

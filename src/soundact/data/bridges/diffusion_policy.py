@@ -81,14 +81,7 @@ def export_diffusion_policy(
     keys = [image_key, state_key, action_key, "timestamp"] + [f"{audio_prefix}{c}" for c in range(channels)]
     if len(set(keys)) != len(keys) or not all(keys) or any("/" in k for k in keys):
         raise BridgeError(f"array names must be distinct, non-empty and without '/': got {keys}")
-    ratio = store.audio_rate / store.control_rate
-    if samples_per_step is None:
-        samples_per_step = int(round(ratio))
-        if abs(ratio - samples_per_step) > 1e-9:
-            log.warning("audio rate %d Hz / control rate %s Hz is not whole: mic rows of %d samples overlap or skip a "
-                        "sample now and then", store.audio_rate, store.control_rate, samples_per_step)
-    if isinstance(samples_per_step, bool) or not isinstance(samples_per_step, int) or samples_per_step < 1:
-        raise BridgeError(f"samples_per_step must be a positive int, got {samples_per_step!r}")
+    samples_per_step = _samples_per_step(store, samples_per_step)
     recover(out)  # a replacement killed half-way put back first, so the checks below see what the user has
     if out.exists() and not overwrite:
         raise BridgeError(f"{out}: already exists (pass overwrite=True / --overwrite to replace it)")
@@ -96,21 +89,11 @@ def export_diffusion_policy(
         raise BridgeError(f"{out}: exists and is not a replay buffer (no .zgroup and meta/episode_ends); refusing to replace it")
     store.verify(decode=False)  # a missing chunk would read as black frames or silence
 
-    h, w = image_shape
     k = samples_per_step
     with staged_folder(out) as tmp:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
         data, meta = root.create_group("data"), root.create_group("meta")
-        frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
-        specs: dict[str, tuple[tuple[int, ...], tuple[int, ...], str]] = {
-            image_key: ((0, h, w, 3), (frames, h, w, 3), "uint8"),
-            state_key: ((0, state_dim), (_LOWDIM_CHUNK, state_dim), "float32"),
-            action_key: ((0, action_dim), (_LOWDIM_CHUNK, action_dim), "float32"),
-            "timestamp": ((0,), (_LOWDIM_CHUNK,), "float64"),
-        }
-        mic_chunk = max(1, _IMAGE_CHUNK_BYTES // (4 * k))
-        for c in range(channels):
-            specs[f"{audio_prefix}{c}"] = ((0, k), (mic_chunk, k), "float32")
+        specs = _array_specs(store, image_key, state_key, action_key, audio_prefix, k)
         arrays = {name: data.create_array(name, shape=shape, chunks=chunks, dtype=dtype, compressors=_compressor())
                   for name, (shape, chunks, dtype) in specs.items()}
         ends = []
@@ -139,3 +122,35 @@ def export_diffusion_policy(
             },
         }
     return out
+
+
+def _samples_per_step(store: EpisodeStore, given: int | None) -> int:
+    """K, the samples of each step's mic row: ``given``, or the rates' ratio rounded (with a warning if not whole)."""
+    ratio = store.audio_rate / store.control_rate
+    if given is None:
+        given = int(round(ratio))
+        if abs(ratio - given) > 1e-9:
+            log.warning("audio rate %d Hz / control rate %s Hz is not whole: mic rows of %d samples overlap or skip a "
+                        "sample now and then", store.audio_rate, store.control_rate, given)
+    if isinstance(given, bool) or not isinstance(given, int) or given < 1:
+        raise BridgeError(f"samples_per_step must be a positive int, got {given!r}")
+    return given
+
+
+def _array_specs(store: EpisodeStore, image_key: str, state_key: str, action_key: str, audio_prefix: str,
+                 k: int) -> dict[str, tuple[tuple[int, ...], tuple[int, ...], str]]:
+    """(empty shape, chunks, dtype) of every array of the replay buffer's data group."""
+    sd, ad = store.state_dim, store.action_dim
+    assert store.image_shape is not None and store.audio_channels is not None and sd is not None and ad is not None
+    h, w = store.image_shape  # (a store with episodes knows its shapes)
+    frames = max(1, _IMAGE_CHUNK_BYTES // (h * w * 3))
+    specs: dict[str, tuple[tuple[int, ...], tuple[int, ...], str]] = {
+        image_key: ((0, h, w, 3), (frames, h, w, 3), "uint8"),
+        state_key: ((0, sd), (_LOWDIM_CHUNK, sd), "float32"),
+        action_key: ((0, ad), (_LOWDIM_CHUNK, ad), "float32"),
+        "timestamp": ((0,), (_LOWDIM_CHUNK,), "float64"),
+    }
+    mic_chunk = max(1, _IMAGE_CHUNK_BYTES // (4 * k))
+    for c in range(store.audio_channels):
+        specs[f"{audio_prefix}{c}"] = ((0, k), (mic_chunk, k), "float32")
+    return specs
