@@ -191,6 +191,7 @@ def _timed(fn, repeats: int, warmup: int, sync=lambda: None) -> list[float]:
 
 
 def measure(lr: dict, cfg: dict) -> dict:
+    """One function on purpose: this runs inside LeRobot's environment as a script's body; the timings are taken in the order they are reported."""
     torch = lr["torch"]
     torch.set_num_threads(cfg["threads"])
     with contextlib.suppress(RuntimeError):  # only settable before the first parallel region

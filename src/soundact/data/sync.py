@@ -280,16 +280,8 @@ def synchronize(
     if cfg.gripper_in_action:
         action = np.concatenate([action, grip[1:, None]], axis=1)
     audio_ep, audio_index, out_rate = _audio_span(stream, arate, a0, grid, cfg)
-    info = {
-        "source": "real",
-        "control_rate": rate,
-        "t0": float(t0),
-        "latency": lat,
-        "image_mode": cfg.image_mode,
-        "dropped": dropped,
-        "audio_gaps": audio_gaps,
-        "audio_device_rate": arate,
-    }
+    info = {"source": "real", "control_rate": rate, "t0": float(t0), "latency": lat, "image_mode": cfg.image_mode,
+            "dropped": dropped, "audio_gaps": audio_gaps, "audio_device_rate": arate}
     return SyncedEpisode(
         image=np.ascontiguousarray(image),
         state=state.astype(np.float32),

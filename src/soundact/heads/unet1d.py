@@ -96,6 +96,7 @@ class ConditionalUnet1D(nn.Module):
         n_groups: int = 8,
         step_embed_dim: int = 128,
     ):
+        """One function on purpose: the network built layer by layer, in the order data flows."""
         super().__init__()
         down_dims = [int(d) for d in down_dims]
         if input_dim < 1:

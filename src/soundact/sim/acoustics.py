@@ -186,6 +186,7 @@ class StereoRenderer:
         ref_tip=(0.42, 0.0, 0.25),
         table=None,
     ):
+        """One function on purpose: each argument checked, then the renderer's fixed tables built, in order."""
         self.fs, self.block, self.n_blocks = int(fs), int(block), int(n_blocks)
         self.room = room
         self.mic_offsets = np.asarray(mic_offsets, dtype=float)

@@ -64,6 +64,7 @@ class RingOffEnv(gym.Env):
         render_image: bool = True,
         compute_audio: bool = True,
     ):
+        """One function on purpose: each argument checked, then the scene built, in order."""
         if setting not in ALL_SETTINGS:
             raise SimError(f"setting must be one of {', '.join(ALL_SETTINGS)}, got {setting!r}")
         if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 640:

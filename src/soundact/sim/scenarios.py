@@ -85,7 +85,8 @@ class Scenario:
         return "left" if self.clock_xy[1] > 0 else "right"
 
     def validate(self) -> Scenario:
-        """Raise ValueError naming the field that is wrong; return self when all is well."""
+        """Raise SimError naming the field that is wrong; return self when all is well. One function on purpose:
+        one check per field, in the fields' order."""
         where = f"scenario {self.name or self.seed!r}"
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
             raise SimError(f"{where}: seed must be a non-negative int, got {self.seed!r}")

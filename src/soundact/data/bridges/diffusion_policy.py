@@ -75,9 +75,8 @@ def export_diffusion_policy(
     out = Path(out)
     if not store.num_episodes:
         raise BridgeError(f"{store.path}: the store has no episodes to export")
-    channels, image_shape, state_dim, action_dim = store.audio_channels, store.image_shape, store.state_dim, store.action_dim
-    # a store with episodes knows its shapes
-    assert channels is not None and image_shape is not None and state_dim is not None and action_dim is not None
+    channels = store.audio_channels
+    assert channels is not None  # a store with episodes knows its shapes
     keys = [image_key, state_key, action_key, "timestamp"] + [f"{audio_prefix}{c}" for c in range(channels)]
     if len(set(keys)) != len(keys) or not all(keys) or any("/" in k for k in keys):
         raise BridgeError(f"array names must be distinct, non-empty and without '/': got {keys}")
@@ -88,7 +87,6 @@ def export_diffusion_policy(
     if out.exists() and not ((out / ".zgroup").is_file() and (out / "meta" / "episode_ends").exists()):
         raise BridgeError(f"{out}: exists and is not a replay buffer (no .zgroup and meta/episode_ends); refusing to replace it")
     store.verify(decode=False)  # a missing chunk would read as black frames or silence
-
     k = samples_per_step
     with staged_folder(out) as tmp:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
@@ -111,17 +109,23 @@ def export_diffusion_policy(
             ends.append(n)
         meta.create_array("episode_ends", data=np.asarray(ends, dtype=np.int64), chunks=(max(len(ends), 1),),
                           compressors=None)
-        root.attrs["soundact"] = {
-            "meta": store.meta,
-            "episode_info": [store.episode_info(i) for i in range(store.num_episodes)],
-            "keys": {"image": image_key, "state": state_key, "action": action_key},
-            "audio": {
-                "layout": "maniwav: one [N, K] array per channel; row t = the K samples ending at audio_index[t]",
-                "keys": [f"{audio_prefix}{c}" for c in range(channels)],
-                "sample_rate": store.audio_rate, "samples_per_step": k,
-            },
-        }
+        root.attrs["soundact"] = _soundact_attrs(store, image_key, state_key, action_key, audio_prefix, k)
     return out
+
+
+def _soundact_attrs(store: EpisodeStore, image_key: str, state_key: str, action_key: str, audio_prefix: str,
+                    k: int) -> dict:
+    """The root's ``soundact`` attribute: what the replay buffer cannot say itself (meta, infos, the audio layout)."""
+    return {
+        "meta": store.meta,
+        "episode_info": [store.episode_info(i) for i in range(store.num_episodes)],
+        "keys": {"image": image_key, "state": state_key, "action": action_key},
+        "audio": {
+            "layout": "maniwav: one [N, K] array per channel; row t = the K samples ending at audio_index[t]",
+            "keys": [f"{audio_prefix}{c}" for c in range(store.audio_channels or 0)],
+            "sample_rate": store.audio_rate, "samples_per_step": k,
+        },
+    }
 
 
 def _samples_per_step(store: EpisodeStore, given: int | None) -> int:

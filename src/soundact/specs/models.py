@@ -1,4 +1,4 @@
-"""The spec models: a policy as data, validated before anything is built.
+"""The spec models (:mod:`soundact.specs` re-exports them): a policy as data, validated before anything is built.
 
 A spec names every component by its registered name and gives its parameters; each component's own
 ``Params`` model validates them. :func:`load_spec` reads YAML (``yaml.safe_load`` only), applies overlays in
@@ -27,8 +27,8 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import SoundactError
-from .registry import RegistryError, get_params_model
+from ..errors import SoundactError
+from ..registry import RegistryError, get_params_model
 
 
 class StrictModel(BaseModel):
@@ -259,7 +259,7 @@ def explain_error(err: Mapping[str, Any], model: type[BaseModel], prefix: str) -
 def component_failure(kind: str, name: str, cls: Any, doing: str, exc: BaseException) -> str:
     """The message for a component whose own code raised something other than the ``ValueError`` the contract
     asks for: a bug in that component, reported against its slot so that it breaks only itself."""
-    from .registry import registry
+    from ..registry import registry
 
     origin = next((r.origin for r in registry(kind).registrations() if r.name == name), "unknown origin")
     who = f"{getattr(cls, '__module__', '?')}.{getattr(cls, '__qualname__', cls)}"
@@ -367,29 +367,3 @@ def resolve_spec(data: dict, source: str = "<spec>") -> PolicySpec:
     if problems:
         raise SpecError(source, problems)
     return PolicySpec.model_validate(resolved)
-
-
-# the composition functions live in spec_compose.py; imported last (it imports the models above) and re-exported,
-# since every caller composes through load_spec and has always imported it from here
-from .spec_compose import (  # noqa: E402
-    BUILTIN_SPECS,
-    apply_profile,
-    builtin_names,
-    dump_spec,
-    find_spec_file,
-    load_spec,
-    load_yaml_text,
-    masked_problems,
-    parse_assignment,
-    read_overlay,
-    read_yaml,
-    same_spec,
-)
-
-__all__ = [
-    "BUILTIN_SPECS", "COMPONENT_SLOTS", "ActionSpec", "ComponentParams", "ComponentSpec", "ObservationSpec",
-    "PolicySpec", "SpecError", "TrainingSpec", "apply_profile", "builtin_names", "check_structure",
-    "component_failure", "dump_spec", "explain_error", "find_spec_file", "load_spec", "load_yaml_text",
-    "masked_problems", "parse_assignment", "read_overlay", "read_yaml", "resolve_spec", "same_spec",
-    "validate_params",
-]

@@ -1,8 +1,8 @@
 """Composing a spec: a base spec and overlays (profiles, dicts, ``key.path=value``), read from YAML and validated
 once by :func:`load_spec`; the resolved spec dumped and compared.
 
-:mod:`soundact.specs` holds the models and their validation and re-exports what is here, so
-``from soundact.specs import load_spec`` keeps working.
+:mod:`.models` holds the models and their validation; :mod:`soundact.specs` re-exports both, so callers import
+from there.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from .specs import (
+from .models import (
     COMPONENT_SLOTS,
     MAX_DEPTH,
     MAX_FILE_BYTES,
@@ -62,7 +62,7 @@ def _deep_merge(base: Any, over: Any, path: str = "") -> Any:
 
 
 def _registered_names() -> set[str]:
-    from .registry import KINDS, registry
+    from ..registry import KINDS, registry
 
     return {name for kind in KINDS for name in registry(kind).names()}
 
@@ -97,6 +97,8 @@ def apply_profile(data: dict, profile: dict, source: str = "<overlay>") -> dict:
        merge; a slot the spec does not have can only be added with a ``name``.
 
     Problems (an unknown component name, a wrong shape) are a :class:`SpecError` naming ``source``.
+
+    (Long mostly for this docstring, the overlay language's reference.)
     """
     if not isinstance(profile, dict):
         raise SpecError(source, [("", f"an overlay is a mapping, got {type(profile).__name__}")])
@@ -241,7 +243,7 @@ def load_yaml_text(text: str, source: str, field: str = "") -> Any:
 
 
 # the Table I specs and the profiles, shipped inside the package (a checkout's specs/ links here)
-BUILTIN_SPECS = Path(__file__).resolve().parent / "spec_files"
+BUILTIN_SPECS = Path(__file__).resolve().parent.parent / "spec_files"
 
 
 def builtin_names(profiles: bool = False) -> list[str]:
