@@ -20,7 +20,7 @@ import argparse
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
-from soundact.heads import cpu_weights
+from soundact.accel import packed_conv as cpu_weights
 from soundact.sim.scenarios import sample_training_scenario
 
 

@@ -158,8 +158,9 @@ def _check_normaliser_ranges(tensors: dict[str, torch.Tensor], where: str) -> No
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu"):
     """Rebuild a policy from a checkpoint file (or a run folder holding ``model.safetensors``)."""
+    from .accel import prepare_for_inference
     from .encoders.weights import pretrained_weights_replaced
-    from .policy import SoundActPolicy, prepare_for_inference
+    from .policy import SoundActPolicy
 
     device = usable_device(str(device))  # a device this process cannot use: said before anything is built
     spec, tensors, _ = read_policy_file(path)

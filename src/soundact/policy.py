@@ -259,15 +259,10 @@ class SoundActPolicy(nn.Module):
         return made
 
     def set_head_weights(self, kind: str) -> None:
-        """Which weight copies the diffusion head's large convolutions use on a CPU: ``auto`` (bf16 copies under
-        bf16 on a native-bf16 CPU), ``fp32`` or ``int8`` (see ``heads/cpu_weights.py``). A head without packed
-        weights is left as it is."""
-        if kind not in ("auto", "fp32", "int8"):
-            raise PolicyConfigError(f"head weights must be auto, fp32 or int8, got {kind!r}")
-        if hasattr(self.head, "cpu_weights"):
-            setattr(self.head, "cpu_weights", kind)  # noqa: B010 - any head class that has the switch
-        elif kind != "auto":
-            log.info("the %s head has no packed weights; %s leaves it as it is", self.spec.head.name, kind)
+        """The head's weight copies on a CPU: :func:`soundact.accel.set_head_weights`."""
+        from .accel import set_head_weights
+
+        set_head_weights(self, kind)
 
     def set_inference_steps(self, steps: int) -> None:
         """Sample the head in ``steps`` steps from now on (a diffusion or flow head; checked against its params'
@@ -282,64 +277,13 @@ class SoundActPolicy(nn.Module):
             raise PolicyConfigError(f"{steps} inference steps for the {self.spec.head.name} head: {problems}") from None
 
     def channels_last_encoders(self) -> int:
-        """Lay the 2-D convolution weights of the encoders that ask for it (``channels_last_on_cpu``: the ResNet
-        ones) out channels-last; returns how many layers changed. For CPU inference: oneDNN then runs each
-        convolution on NHWC activations instead of reordering at every layer. The large ResNet encoders gain the
-        most, small ones little; a ViT gains nothing, so it does not ask (measurements: docs/performance.md,
-        "Where the CPU defaults come from"). Training uses it in fp32 only (:func:`prepare_for_cpu_training`).
-        Values are unchanged, and so are checkpoints: ``save_policy`` writes contiguous tensors. ``load_policy``
-        calls it only where it was measured to help (:func:`prepare_for_cpu_inference`)."""
-        changed = 0
-        for encoder in (self.vision, self.audio):
-            if encoder is None or not getattr(encoder, "channels_last_on_cpu", False):
-                continue
-            for layer in encoder.modules():
-                if isinstance(layer, nn.Conv2d):
-                    layer.to(memory_format=torch.channels_last)
-                    changed += 1
-        return changed
+        """Channels-last ResNet encoders: :func:`soundact.accel.channels_last_encoders`."""
+        from .accel import channels_last_encoders
+
+        return channels_last_encoders(self)
 
     def compile_for_inference(self, device: str | torch.device = "cpu", precision: str | None = None) -> float:
-        """Opt in to the head's compiled denoising step (``DiffusionUnetHead.compile_denoiser``), warmed up under
-        the precision evaluation and the runner will use (``precision`` as their flag); returns the seconds the
-        compilation took. A head without a compiled path is left as it is (0 s). The encoders run once per chunk
-        and are compute bound, so they stay eager."""
-        from .precision import inference_precision
+        """The head's compiled denoising step: :func:`soundact.accel.compile_head`."""
+        from .accel import compile_head
 
-        compile_denoiser = getattr(self.head, "compile_denoiser", None)
-        if compile_denoiser is None:
-            log.info("the %s head has no compiled path; it runs eagerly", self.spec.head.name)
-            return 0.0
-        device = torch.device(device)
-        choice = inference_precision(self.spec.training.precision, device, precision)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=choice.bf16):
-            seconds = compile_denoiser()
-        if getattr(self.head, "is_compiled", False):
-            log.info("denoising step compiled in %.1f s", seconds)
-        return seconds
-
-
-def prepare_for_cpu_inference(policy: SoundActPolicy) -> None:
-    """What ``load_policy`` does to a policy that will run on this CPU: channels-last ResNet encoders on x86 CPUs
-    (AVX2 or AVX512 dispatch), where oneDNN's NHWC convolutions were measured no slower and mostly faster
-    (measurements: docs/performance.md, "Where the CPU defaults come from"). Other CPUs (e.g. ARM) keep the
-    default layout, not measured there; call ``policy.channels_last_encoders()`` to try it."""
-    if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
-        policy.channels_last_encoders()
-
-
-def prepare_for_inference(policy: SoundActPolicy, device: str | torch.device) -> None:
-    """What ``load_policy`` does to a policy that will run on ``device``: :func:`prepare_for_cpu_inference` on a
-    CPU; nothing elsewhere."""
-    if torch.device(device).type == "cpu":
-        prepare_for_cpu_inference(policy)
-
-
-def prepare_for_cpu_training(policy: SoundActPolicy, bf16: bool) -> bool:
-    """What the trainer does to a policy that trains on this CPU: channels-last ResNet encoders in fp32 on x86
-    CPUs, where they trained no slower and mostly faster, but not under bf16 autocast, where oneDNN's bf16 NHWC
-    convolutions trained slower (measurements: docs/performance.md, "Where the CPU defaults come from"). Returns
-    whether any layer changed."""
-    if bf16 or torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"):
-        return False
-    return policy.channels_last_encoders() > 0
+        return compile_head(self, device, precision)

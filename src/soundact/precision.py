@@ -123,7 +123,7 @@ def native_bf16(device: str | torch.device, features: dict[str, bool] | None = N
 def native_int8_gemm(features: dict[str, bool] | None = None) -> tuple[bool, str]:
     """(does this CPU run oneDNN's int8 GEMM on int8 hardware, why): AMX-INT8 or AVX512-VNNI, and a torch with
     oneDNN's quantized linear. ``features`` overrides the CPU flags (tests fake them). The compiled denoising step
-    uses it for int8 weights (:mod:`soundact.heads.cpu_weights`); elsewhere int8 goes through fbgemm."""
+    uses it for int8 weights (:mod:`soundact.accel.packed_conv`); elsewhere int8 goes through fbgemm."""
     feats = cpu_features() if features is None else features
     native = [f for f in ("amx_int8", "avx512_vnni") if feats.get(f)]
     if not native:

@@ -119,7 +119,7 @@ def test_a_head_without_a_compiled_path_is_left_alone(caplog):
 
     spec = load_spec(BUILTIN_SPECS / "ours.yaml", "cpu", "tiny", {"replace": {"diffusion_unet": "mlp"}})
     policy = SoundActPolicy(spec).eval()
-    with caplog.at_level(logging.INFO, logger="soundact.policy"):
+    with caplog.at_level(logging.INFO, logger="soundact.accel"):
         assert policy.compile_for_inference("cpu") == 0.0
     assert any("no compiled path" in r.getMessage() for r in caplog.records)
 
@@ -128,7 +128,7 @@ def test_a_head_without_a_compiled_path_is_left_alone(caplog):
 
 
 def _packable_layers(head: DiffusionUnetHead) -> list:
-    from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d
+    from soundact.accel.packed_conv import PackableConv1d, PackableConvTranspose1d
 
     return [m for m in head.unet.modules() if isinstance(m, (PackableConv1d, PackableConvTranspose1d))]
 
@@ -142,7 +142,8 @@ def _bf16_sample(head: DiffusionUnetHead, cond: torch.Tensor) -> torch.Tensor:
 @pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler (the fallback is tested above)")
 def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monkeypatch):
     """Stated tolerances: compiled against eager on the same bf16 copies 2e-2, against fp32 0.05 (actions in [-1, 1])."""
-    from soundact.heads import cpu_weights, unet_head
+    from soundact.accel import packed_conv as cpu_weights
+    from soundact.heads import unet_head
 
     monkeypatch.setattr(cpu_weights, "MIN_PACKED_NUMEL", 0)  # every layer of the small UNet takes the bf16 path
     monkeypatch.setattr(unet_head, "_cpu_has_native_bf16", lambda: True)
@@ -179,8 +180,8 @@ def test_the_compiled_step_runs_on_the_bf16_copies_and_sees_weight_changes(monke
 
 def test_a_compiled_step_takes_int8_copies_only_where_the_cpu_has_int8_gemm(monkeypatch):
     """fbgemm's packed int8 weight cannot be traced; oneDNN's int8 GEMM (AMX-INT8 / AVX512-VNNI) can run in a graph."""
-    from soundact.heads import cpu_weights
-    from soundact.heads.cpu_weights import prepare_for_graph
+    from soundact.accel import packed_conv as cpu_weights
+    from soundact.accel.packed_conv import prepare_for_graph
 
     head = _head()
     head.cpu_weights = "int8"
@@ -198,8 +199,8 @@ def test_a_compiled_step_takes_int8_copies_only_where_the_cpu_has_int8_gemm(monk
 
 
 def test_in_an_int8_graph_the_large_layers_take_int8_and_the_small_ones_bf16(monkeypatch):
-    from soundact.heads import cpu_weights
-    from soundact.heads.cpu_weights import graph_kind_of, prepare_for_graph, weight_bytes
+    from soundact.accel import packed_conv as cpu_weights
+    from soundact.accel.packed_conv import graph_kind_of, prepare_for_graph, weight_bytes
 
     head = _head()
     layers = _packable_layers(head)
@@ -234,7 +235,7 @@ def _native_int8() -> bool:
 def test_the_compiled_step_runs_on_the_int8_copies_and_sees_weight_changes(monkeypatch):
     """Stated tolerances (actions in [-1, 1]): compiled int8 against the fp32 loop 0.05, against eager int8 (fbgemm,
     other activation rounding) 0.05."""
-    from soundact.heads import cpu_weights
+    from soundact.accel import packed_conv as cpu_weights
 
     head = _head()
     layers = _packable_layers(head)
@@ -275,7 +276,7 @@ def test_inside_a_graph_every_layer_takes_its_bf16_copy():
     casts are fused, so every layer does (MIN_GRAPH_PACKED_NUMEL)."""
     import pickle
 
-    from soundact.heads.cpu_weights import MIN_PACKED_NUMEL, _packable, prepare_for_graph
+    from soundact.accel.packed_conv import MIN_PACKED_NUMEL, _packable, prepare_for_graph
 
     head = _head()
     layers = _packable_layers(head)

@@ -10,9 +10,9 @@ import pytest
 import torch
 from torch import nn
 
-import soundact.heads.cpu_weights as cpu_weights
+import soundact.accel.packed_conv as cpu_weights
 import soundact.heads.unet_head as unet_head
-from soundact.heads.cpu_weights import PackableConv1d, PackableConvTranspose1d, packed_weights
+from soundact.accel.packed_conv import PackableConv1d, PackableConvTranspose1d, packed_weights
 from soundact.heads.diffusion_unet import DiffusionUnetHead, DiffusionUnetParams
 
 # relative error of one layer. bf16: inputs and weights rounded to 8 significant bits, products accumulated in
@@ -101,7 +101,7 @@ def test_the_graph_int8_path_matches_the_fp32_layers(batch):
 @pytest.mark.skipif(not _native_int8(), reason="oneDNN's int8 GEMM needs AMX-INT8 or AVX512-VNNI")
 @torch.no_grad()
 def test_onednn_int8_mm_repacks_a_weight_changed_in_place():
-    from soundact.heads.cpu_weights import _int8_rows, _quantize_activations, onednn_int8_mm
+    from soundact.accel.packed_conv import _int8_rows, _quantize_activations, onednn_int8_mm
 
     torch.manual_seed(0)
     x, w = torch.randn(16, 64), torch.randn(32, 64)
@@ -253,7 +253,7 @@ def test_int8_unavailable_falls_back_to_fp32_with_one_warning(pack_everything, m
     monkeypatch.setattr(torch.ops.quantized, "linear_prepack", no_engine)
     layers = [PackableConv1d(8, 8, 3, padding=1), PackableConv1d(8, 8, 3, padding=1)]
     x = torch.randn(1, 8, 16)
-    with caplog.at_level("WARNING", logger="soundact.heads.cpu_weights"), packed_weights("int8"):
+    with caplog.at_level("WARNING", logger="soundact.accel.packed_conv"), packed_weights("int8"):
         outs = [layer(x) for layer in layers]
     for layer, out in zip(layers, outs):
         assert torch.equal(out, layer._conv_forward(x, layer.weight, layer.bias))

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ..heads.cpu_weights import weight_bytes
+from ..accel import prepare_for_cpu_training, prepare_for_inference
+from ..accel.packed_conv import weight_bytes
 from ..heads.diffusion_unet import DiffusionUnetHead
-from ..policy import SoundActPolicy, prepare_for_cpu_training, prepare_for_inference
+from ..policy import SoundActPolicy
 from ..precision import choose_precision
 from ..specs import PolicySpec
 from .floors import MachineFloors, median, timed

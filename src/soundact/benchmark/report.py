@@ -77,7 +77,8 @@ def interleaved_chunks(spec: PolicySpec, python: str, rounds: int, repeats: int,
     median of the rounds' ratios with their range."""
     import copy
 
-    from ..policy import SoundActPolicy, prepare_for_inference
+    from ..accel import prepare_for_inference
+    from ..policy import SoundActPolicy
     from .floors import timed
     from .policy_bench import autocast_for, fitted_policy, random_batch
 

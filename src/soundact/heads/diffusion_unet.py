@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
-from .cpu_weights import packed_weights
+from ..accel.packed_conv import packed_weights
 from .params import DiffusionUnetParams
 from .unet_head import UnetHead, randn
 

@@ -24,7 +24,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from .cpu_weights import packed_weights
+from ..accel.packed_conv import packed_weights
 from .params import MAX_FLOW_STEPS, FlowUnetParams
 from .unet_head import UnetHead, randn
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .cpu_weights import PackableConv1d, PackableConvTranspose1d
+from ..accel.packed_conv import PackableConv1d, PackableConvTranspose1d
 
 
 class SinusoidalStepEmbedding(nn.Module):

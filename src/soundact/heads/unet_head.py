@@ -14,10 +14,10 @@ from typing import Any, Literal
 
 import torch
 
+from ..accel import packed_conv as packing
+from ..accel.packed_conv import PackedKind, prepare_for_graph
 from ..precision import native_bf16
-from . import cpu_weights as packing
 from .base import ActionHead
-from .cpu_weights import PackedKind, prepare_for_graph
 from .params import UnetParams
 from .unet1d import ConditionalUnet1D
 
@@ -82,7 +82,7 @@ class UnetHead(ActionHead):
         return device.type == "cpu" and torch.is_autocast_enabled("cpu")
 
     def packed_kind(self, device: torch.device) -> PackedKind | None:
-        """Which packed weight copies the loop's large convolutions run on here (:mod:`.cpu_weights`), if any.
+        """Which packed weight copies the loop's large convolutions run on here (:mod:`soundact.accel.packed_conv`), if any.
 
         ``cpu_weights = "auto"`` (the default): bf16 copies where the caller asked for bf16 (CPU autocast in bf16)
         and the CPU runs bf16 natively (an emulating CPU would be ~100x slower); ``"int8"``: int8 copies on any

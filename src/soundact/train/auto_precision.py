@@ -67,8 +67,8 @@ def shape_key(spec: PolicySpec) -> str:
 def time_training_step(spec: PolicySpec, device: torch.device, rounds: int = ROUNDS) -> tuple[float, float]:
     """(fp32 seconds, bf16 seconds) per optimizer step of ``spec`` here: medians of ``rounds`` interleaved steps
     after one untimed step each."""
+    from ..accel import prepare_for_cpu_training
     from ..benchmark.policy_bench import fitted_policy, random_batch
-    from ..policy import prepare_for_cpu_training
     from .step import make_ema, make_optimizer, optimizer_step
 
     steps = {}

@@ -30,13 +30,14 @@ import torch
 from torch.utils.data import DataLoader
 from torch.utils.data._utils.collate import default_collate
 
+from ..accel import prepare_for_cpu_training
 from ..checkpoint import MODEL_FILE, STATE_FILE, remove_stale_temps, save_policy, save_train_state
 from ..data.identity import dataset_identity
 from ..data.store import EpisodeStore
 from ..data.windows import ObservationWindows
 from ..devices import usable_device
 from ..errors import TrainingError
-from ..policy import SoundActPolicy, prepare_for_cpu_training
+from ..policy import SoundActPolicy
 from ..precision import PrecisionChoice, choose_precision
 from ..specs import PolicySpec, SpecError, dump_spec, resolve_spec, same_spec
 from .auto_precision import saved_precision, timed_choice

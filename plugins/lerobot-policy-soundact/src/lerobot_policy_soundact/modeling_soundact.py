@@ -21,10 +21,10 @@ import numpy as np
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from soundact.accel import prepare_for_cpu_training
 from soundact.checkpoint import load_state_strict, read_policy_file, save_policy
 from soundact.encoders.weights import pretrained_weights_replaced
 from soundact.policy import SoundActPolicy as CorePolicy
-from soundact.policy import prepare_for_cpu_training
 from soundact.precision import choose_precision, inference_precision
 from soundact.specs import dump_spec
 
