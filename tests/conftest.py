@@ -26,7 +26,7 @@ torch.set_num_threads(int(os.environ.get("SOUNDACT_TEST_THREADS", "1")))
 def _bf16_gemm_as_the_flags_say(monkeypatch):
     """Where the CPU's flags say bf16 is native, ``precision`` also times a bf16 GEMM (it may be withheld). Tests
     fake the flags both ways, so the timing must follow them: it is faked to "native" here, and
-    tests/test_precision.py fakes it slow and runs the real one."""
+    tests/train/test_precision.py fakes it slow and runs the real one."""
     from soundact import precision
 
     monkeypatch.setattr(precision, "bf16_gemm_slowdown", lambda: 0.5)
@@ -36,7 +36,7 @@ def _bf16_gemm_as_the_flags_say(monkeypatch):
 def _training_step_timing_faked(monkeypatch, tmp_path_factory):
     """``precision: auto`` also times the spec's training step where bf16 is native (train/auto_precision.py): a
     test must not depend on this machine's timing, so it is faked to "bf16 twice as fast" (what the flags say)
-    and cached in a folder of the test's own. tests/test_auto_precision.py fakes it otherwise and runs it."""
+    and cached in a folder of the test's own. tests/train/test_auto_precision.py fakes it otherwise and runs it."""
     from soundact.train import auto_precision
 
     monkeypatch.setattr(auto_precision, "time_training_step", lambda spec, device, rounds=3: (1.0, 0.5))

@@ -136,7 +136,7 @@ STEP_TEXT = st.one_of(st.integers(-5, 200).map(str), st.sampled_from(["", "two",
 def test_eval_inference_steps_from_the_command_line(runs, capsys, steps):
     argv = ["eval", str(runs / "diffusion"), "--inference-steps", steps, "--episodes", "1", "--no-progress"]
     if steps.isdigit() and 1 <= int(steps) <= 50:  # the tiny policy's 50 training timesteps: a valid count
-        return  # (an evaluation: tests/test_cli.py runs those)
+        return  # (an evaluation: tests/cli/test_cli.py runs those)
     err = _refused_anywhere(argv, capsys, "eval")
     assert "--inference-steps" in err
 
@@ -150,7 +150,7 @@ def test_distill_step_counts_from_the_command_line(runs, capsys, steps, teacher_
     good_steps = steps.isdigit() and 1 <= int(steps) <= 100
     good_teacher = teacher_steps is None or (teacher_steps.isdigit() and 1 <= int(teacher_steps) <= 50)
     if good_steps and good_teacher:
-        return  # a valid distillation: tests/test_distill.py runs those
+        return  # a valid distillation: tests/train/test_distill.py runs those
     before = snapshot(runs / "diffusion")
     err = _refused_anywhere(argv, capsys, "distill")
     assert "steps" in err

@@ -22,6 +22,8 @@ from .models import (
     MAX_AUDIO_CHANNELS,
     MAX_AUDIO_RATE,
     MAX_AUDIO_SECONDS,
+    MAX_DEPTH,
+    MAX_FILE_BYTES,
     MAX_IMAGE_SIZE,
     MAX_WIDTH,
     ActionSpec,
@@ -40,7 +42,8 @@ from .models import (
 )
 
 __all__ = [
-    "BUILTIN_SPECS", "COMPONENT_SLOTS", "MAX_AUDIO_CHANNELS", "MAX_AUDIO_RATE", "MAX_AUDIO_SECONDS", "MAX_IMAGE_SIZE",
+    "BUILTIN_SPECS", "COMPONENT_SLOTS", "MAX_AUDIO_CHANNELS", "MAX_AUDIO_RATE", "MAX_AUDIO_SECONDS", "MAX_DEPTH",
+    "MAX_FILE_BYTES", "MAX_IMAGE_SIZE",
     "MAX_WIDTH", "ActionSpec", "ComponentParams", "ComponentSpec", "ObservationSpec", "PolicySpec", "SpecError",
     "StrictModel", "TrainingSpec", "apply_profile", "builtin_names", "check_structure", "component_failure",
     "dump_spec", "explain_error", "find_spec_file", "load_spec", "load_yaml_text", "masked_problems",

@@ -21,7 +21,6 @@ import pytest
 
 from soundact.experiments.ablate import matrix_tasks, run_matrix, task_is_done
 from soundact.experiments.executors import LocalExecutor, RayExecutor
-from test_executors import matrix_kwargs, sim_data  # noqa: F401 - the module's fixture, shared
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install \"soundact[ray]\")")
 RAY = shutil.which("ray")
@@ -53,7 +52,7 @@ def cluster(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def local_table(sim_data, tmp_path_factory):  # noqa: F811 - the shared fixture
+def local_table(sim_data, tmp_path_factory, matrix_kwargs):
     return run_matrix(sim_data, tmp_path_factory.mktemp("local"), executor=LocalExecutor(threads=1), **matrix_kwargs())
 
 
@@ -66,8 +65,8 @@ def test_two_nodes_joined_by_address(cluster):
         ray.shutdown()
 
 
-def test_the_cluster_gives_the_local_table_and_resumes_without_redoing_work(cluster, sim_data, local_table,  # noqa: F811
-                                                                              tmp_path):
+def test_the_cluster_gives_the_local_table_and_resumes_without_redoing_work(cluster, sim_data, local_table,
+                                                                              tmp_path, matrix_kwargs):
     out = tmp_path / "cluster"
     half = {**matrix_kwargs(), "seeds": (0,)}  # a matrix stopped after its first seed
     run_matrix(sim_data, out, executor=RayExecutor(address=cluster), **half)
@@ -85,7 +84,7 @@ def ray_task_pids() -> list[int]:
     return [int(p) for p in out if int(p) != os.getpid()]
 
 
-def test_a_task_killed_on_its_node_is_run_again(cluster, sim_data, local_table, tmp_path):  # noqa: F811
+def test_a_task_killed_on_its_node_is_run_again(cluster, sim_data, local_table, tmp_path, matrix_kwargs):
     out = tmp_path / "killed"
     result: dict = {}
     thread = threading.Thread(target=lambda: result.setdefault(

@@ -6,26 +6,8 @@ import json
 
 import pytest
 
-from helpers import CPU_PROFILE, SPECS, TINY
-from soundact.experiments.ablate import Row, matrix_tasks, run_matrix, task_is_done
+from soundact.experiments.ablate import matrix_tasks, run_matrix, task_is_done
 from soundact.experiments.executors import ExecutorError, LocalExecutor, RayExecutor, make_executor
-
-ROWS = [Row("1 test", "Audio-Only", "audio_only", "in_distribution", None),
-        Row("1 test", "Vision-Only", "vision_only", "in_distribution", None)]
-
-
-@pytest.fixture(scope="module")
-def sim_data(tmp_path_factory):
-    from soundact.sim.collect import collect
-
-    path = tmp_path_factory.mktemp("sim") / "demos.zarr"
-    collect(path, 4, image_size=32, seed=0, progress=False)
-    return path
-
-
-def matrix_kwargs():
-    return dict(specs_dir=SPECS, profile=CPU_PROFILE, overlay=TINY, seeds=(0, 1), rows=ROWS, max_steps=2,
-                max_episodes=1, max_episode_steps=6, fresh_episodes=1, progress=False)
 
 
 def test_make_executor_names_and_refusals():
@@ -39,7 +21,7 @@ def test_make_executor_names_and_refusals():
         RayExecutor(cpus_per_task=0)
 
 
-def test_the_matrix_is_one_task_per_spec_and_seed(sim_data, tmp_path):
+def test_the_matrix_is_one_task_per_spec_and_seed(sim_data, tmp_path, matrix_kwargs):
     tasks = matrix_tasks(sim_data, tmp_path, **matrix_kwargs())
     # seed by seed, so a matrix stopped part-way has every spec at the same seeds
     assert [(t.spec_name, t.seed) for t in tasks] == [("audio_only", 0), ("vision_only", 0), ("audio_only", 1),
@@ -49,7 +31,7 @@ def test_the_matrix_is_one_task_per_spec_and_seed(sim_data, tmp_path):
     assert not any(task_is_done(t) for t in tasks)
 
 
-def test_ray_gives_the_local_table_and_skips_finished_tasks(sim_data, tmp_path):
+def test_ray_gives_the_local_table_and_skips_finished_tasks(sim_data, tmp_path, matrix_kwargs):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install \"soundact[ray]\")")
     local = run_matrix(sim_data, tmp_path / "local", executor=LocalExecutor(threads=1), **matrix_kwargs())
     executor = RayExecutor(cpus_per_task=1, init_kwargs={"num_cpus": 2})
@@ -74,7 +56,7 @@ def test_ray_gives_the_local_table_and_skips_finished_tasks(sim_data, tmp_path):
     assert stamp == {p: p.stat().st_mtime_ns for p in (tmp_path / "ray").rglob("*.json")}
 
 
-def test_ray_missing_is_a_clear_error(monkeypatch, sim_data, tmp_path):
+def test_ray_missing_is_a_clear_error(monkeypatch, sim_data, tmp_path, matrix_kwargs):
     import builtins
 
     real = builtins.__import__

@@ -23,7 +23,7 @@ from soundact.specs import (
     same_spec,
 )
 
-RESOLVED = Path(__file__).resolve().parent / "data" / "resolved"
+RESOLVED = Path(__file__).resolve().parents[1] / "data" / "resolved"
 # expected file suffix -> the overlays that make it
 COMPOSITIONS = {"": (), "__cpu": ("cpu",), "__cpu__tiny": ("cpu", "tiny")}
 
