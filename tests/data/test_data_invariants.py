@@ -151,6 +151,9 @@ def test_data_verify_on_the_command_line(clean, copy, capsys):
     assert main(["data", "verify", str(clean)]) == 0
     out = capsys.readouterr().out
     assert "3 episodes, 36 steps" in out and "ok" in out
+    from soundact.data.identity import dataset_identity
+
+    assert f"digest {dataset_identity(EpisodeStore.open(clean))['digest']}" in out  # what run.json records
     _shifted_boundaries(copy)
     assert main(["data", "verify", str(copy)]) == 2
     err = capsys.readouterr().err

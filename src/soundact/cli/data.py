@@ -51,12 +51,15 @@ def _export_dp(args) -> int:
 
 
 def _verify(args) -> int:
+    from ..data.identity import dataset_identity
     from ..data.store import EpisodeStore
 
     store = EpisodeStore.open(args.store)
     store.verify(decode=not args.no_decode, silent_audio=args.silent_audio)
     print(f"{store.path}: ok: {store.num_episodes} episodes, {store.num_steps} steps, audio {store.audio_channels} ch "
           f"at {store.audio_rate} Hz; every rule of the format holds")
+    # the identity a run records in run.json: the same data on any machine gives the same digest
+    print(f"digest {dataset_identity(store)['digest']}")
     return 0
 
 
