@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 
+from soundact.accel import packed_conv as cpu_weights
 from soundact.checkpoint import load_policy
 from soundact.experiments.evaluate import evaluate
 from soundact.experiments.stats import wilson
-from soundact.accel import packed_conv as cpu_weights
 from soundact.sim.scenarios import sample_training_scenario
 
 
