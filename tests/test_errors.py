@@ -34,7 +34,7 @@ def test_every_public_error_class_of_the_library_is_a_soundact_error():
                 found[f"{module.__name__}.{name}"] = obj
     public = {k: v for k, v in found.items() if not k.rsplit(".", 1)[1].startswith("_")}
     # the kinds the issue lists are all there: a rename must update this test, not silently drop a class
-    for kind in ("specs.SpecError", "registry.RegistryError", "checkpoint.CheckpointError", "policy.ObservationError",
+    for kind in ("specs.models.SpecError", "registry.RegistryError", "checkpoint.CheckpointError", "policy.ObservationError",
                  "encoders.weights.WeightsError", "errors.DatasetError", "normalizer.NormalizerError",
                  "cli.CliError", "data.sync.SyncError", "errors.TrainingError", "sim.errors.SimError",
                  "runtime.errors.RunnerClosedError"):
