@@ -31,6 +31,6 @@ components:
   # drowns the level-difference cue before the policy has learned it
   spatial_noise: {level_range: [5.0, 20.0]}
   background_noise: {level_range: [5.0, 20.0]}
-# 20 epochs is the matrix's recipe: on 80 demonstrations (2240 steps) ours scored 0.91 in distribution over three
-# seeds (docs/results.md); the demo overrides it with 9 epochs (1008 steps) to stay within six minutes
+# 20 epochs is the matrix's recipe (its results over seeds: docs/results.md); the demo overrides it with 9 epochs
+# to stay within its six minutes
 training: {batch_size: 32, epochs: 20, lr: 1.0e-3, warmup_steps: 20, precision: auto}
