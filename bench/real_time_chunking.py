@@ -5,7 +5,9 @@ it:
 - ``sync``: :class:`PolicyRunner`, the evaluation runner (the loop waits for every chunk; no delay);
 - ``async``: :class:`AsyncPolicyRunner` with an injected inference delay of ``--delay-steps`` control steps (4 at
   20 Hz is 200 ms), the next chunk sampled independently of the queue it replaces;
-- ``async+rtc``: the same delay, the chunk sampled with the committed actions held (real-time chunking).
+- ``async+rtc``: the same delay, the chunk sampled with the committed actions held and the previous plan beyond
+  them followed softly (real-time chunking with its soft mask, the runner's default);
+- ``async+rtc-hard``: the same, with only the committed actions held (the hard mask).
 For each: the success rate, and the jerk at the chunk seams. The executed actions are per-step translations, so
 the jerk at step t is the second difference ``a[t] - 2 a[t-1] + a[t-2]`` (m per step^3, scaled here to mm). A seam
 is the first step a chunk is used from, and with real-time chunking also the first step after its committed prefix
@@ -33,6 +35,7 @@ from soundact.sim.scenarios import scenario_set
 from soundact.sim.sounds import FS
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "real-time-chunking.md"
+RUNNERS = ("sync", "async", "async+rtc", "async+rtc-hard")
 
 
 class Recorder:
@@ -91,8 +94,8 @@ def main() -> None:
     ap.add_argument("--fresh", type=int, default=40, help="fresh in-distribution episodes after the ten fixed "
                     "ones (those of `soundact ablate` for training seed 0)")
     ap.add_argument("--delay-steps", type=int, default=4)
-    ap.add_argument("--runners", nargs="+", default=["sync", "async", "async+rtc"],
-                    choices=["sync", "async", "async+rtc"], help="which to run (the ratio column needs sync)")
+    ap.add_argument("--runners", nargs="+", default=list(RUNNERS), choices=list(RUNNERS),
+                    help="which to run (the ratio column needs sync)")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
 
@@ -105,7 +108,8 @@ def main() -> None:
             runner = PolicyRunner(policy, audio_rate=FS)
         else:
             runner = AsyncPolicyRunner(policy, audio_rate=FS, delay_steps=args.delay_steps,
-                                       real_time_chunking=name.endswith("rtc"))
+                                       real_time_chunking=name != "async",
+                                       rtc_mask="hard" if name.endswith("hard") else "soft")
         rec = Recorder(runner)
         try:
             report = evaluate(policy, setting, scenarios=scenarios, runner=runner, progress=False)
@@ -123,7 +127,7 @@ def main() -> None:
         "# Real-time chunking: seams and success with a delayed chunk",
         "",
         f"`python bench/real_time_chunking.py {args.run} --fresh {args.fresh} "
-        f"--delay-steps {args.delay_steps}` on {cpu_label()}.",
+        f"--delay-steps {args.delay_steps} --runners {' '.join(args.runners)}` on {cpu_label()}.",
         f"Policy: {policy.spec.name}; {len(scenarios)} episodes of {setting} (the ten fixed, then fresh draws); "
         f"the delay: {args.delay_steps} control steps "
         f"({1000 * args.delay_steps / policy.spec.observation.control_rate:.0f} ms at "

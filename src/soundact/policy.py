@@ -214,12 +214,16 @@ class SoundActPolicy(nn.Module):
 
     @torch.no_grad()
     def predict_action_chunk(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None,
-                             prefix: torch.Tensor | None = None) -> torch.Tensor:
+                             prefix: torch.Tensor | None = None,
+                             prefix_weight: torch.Tensor | None = None) -> torch.Tensor:
         """Actions ``[B, horizon, action_dim]`` in the dataset's units. ``prefix`` [B, d, action_dim] (dataset
         units): actions already committed for the chunk's first ``d`` steps, which it keeps and continues from
-        (real-time chunking); only heads that can inpaint take one (:attr:`takes_prefix`)."""
+        (real-time chunking); only heads that can inpaint take one (:attr:`takes_prefix`). ``prefix_weight`` [d]
+        in [0, 1]: how firmly each prefix step is kept (1 exactly; less: the previous plan, followed softly)."""
         cond = self.encode(obs)
         if prefix is None:
+            if prefix_weight is not None:
+                raise ObservationError("prefix_weight was given without a prefix")
             actions = self.head.sample(cond, generator=generator)
         elif not self.takes_prefix:
             raise PolicyConfigError(f"the {self.spec.head.name} head cannot continue a committed prefix (real-time "
@@ -236,8 +240,14 @@ class SoundActPolicy(nn.Module):
                                        f"{a.dim}] with 0 <= d < horizon ({a.horizon}), got {got}")
             if not all_finite(prefix):
                 raise ObservationError("prefix (the committed actions) contains NaN or Inf values")
+            if prefix_weight is not None:
+                w = torch.as_tensor(prefix_weight, dtype=torch.float32)
+                if w.shape != (prefix.shape[1],) or not all_finite(w) or bool(((w < 0) | (w > 1)).any()):
+                    raise ObservationError(f"prefix_weight: expected [d={prefix.shape[1]}] weights in [0, 1], got "
+                                           f"shape {list(w.shape)} {w.flatten()[:8].tolist()}")
+                prefix_weight = w
             held = self.normalizer.normalize("action", prefix.to(cond.device).float())
-            actions = self.head.sample(cond, generator=generator, prefix=held)
+            actions = self.head.sample(cond, generator=generator, prefix=held, prefix_weight=prefix_weight)
         return self.normalizer.unnormalize("action", actions.float())
 
     @property

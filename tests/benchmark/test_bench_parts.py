@@ -238,6 +238,7 @@ def test_a_simulator_that_cannot_run_leaves_the_other_figures(monkeypatch, tmp_p
     monkeypatch.setattr(report, "sim_speed", no_mujoco)
     monkeypatch.setattr(report, "measure_floors", lambda device="cpu": _floors())
     monkeypatch.setattr(report, "bench_spec", lambda spec, floors, **kw: policy_bench.SpecTiming(spec.name, "fp32"))
+    monkeypatch.setattr(report, "head_step_timings", lambda specs, **kw: [])
     md = report.run_bench(tmp_path / "perf.md", quick=True, log=lambda *a: None)
     assert "Not run: ImportError: No module named 'mujoco'" in md
     assert (tmp_path / "perf.md").read_text() == md and (tmp_path / "perf.csv").exists()
@@ -248,3 +249,44 @@ def _floors():
 
     return MachineFloors(cpu="t", capability="x", native_bf16=False, bf16_reason="t", features="", threads=2,
                          torch="x", fp32_gflops=100.0, bf16_gflops=1.0, read_gbps=10.0, copy_gbps=10.0)
+
+
+def test_each_head_variant_changes_only_the_head():
+    from soundact.benchmark.head_steps import with_head
+    from soundact.specs import load_spec
+
+    spec = load_spec("ours", "cpu")
+    flow = with_head(spec, "flow", 2)
+    assert flow.head.name == "flow_unet" and flow.head.params["num_inference_steps"] == 2
+    assert flow.head.params["down_dims"] == spec.head.params["down_dims"]
+    dpm = with_head(spec, "dpm_solver", 4)
+    assert (dpm.head.name, dpm.head.params["scheduler"], dpm.head.params["num_inference_steps"]) == \
+        ("diffusion_unet", "dpm_solver", 4)
+    for variant in (flow, dpm):
+        assert variant.audio_encoder == spec.audio_encoder and variant.vision_encoder == spec.vision_encoder
+        assert variant.fusion == spec.fusion and variant.observation == spec.observation
+
+
+def test_the_heads_section_gives_each_row_its_ratio_to_ddim_16_and_to_lerobot():
+    from soundact.benchmark.head_steps import HeadTiming
+
+    eq = report.LEROBOT_EQUIVALENT["name"]
+    heads = [HeadTiming("ours@cpu", "fp32", "ddim", 16, 120.0, 100.0), HeadTiming("ours@cpu", "fp32", "flow", 1, 30.0, 8.0),
+             HeadTiming(eq, "fp32", "ddim", 16, 400.0, 300.0), HeadTiming(eq, "fp32", "flow", 2, 100.0, 40.0)]
+    md, rows = report.render(_floors(), [], [], {"lerobot_version": "0.4.4", "torch_version": "x",
+                                                 "chunk_ms_median": 500.0}, "", "soundact bench", 1.0, heads=heads)
+    flow = next(ln for ln in md.splitlines() if ln.startswith("| ours@cpu | fp32 | flow | 1 |"))
+    assert "| 30.0 | 8.0 | 4.00x | n/a |" in flow
+    eq_flow = next(ln for ln in md.splitlines() if ln.startswith(f"| {eq} | fp32 | flow | 2 |"))
+    assert "| 4.00x | 5.00x |" in eq_flow
+    assert [r["part"] for r in rows if r["section"] == "heads"] == ["ddim 16", "flow 1", "ddim 16", "flow 2"]
+
+
+def test_head_step_timings_times_every_variant_at_every_precision(monkeypatch):
+    from helpers import tiny_spec
+    from soundact.benchmark import head_steps
+
+    monkeypatch.setattr(head_steps, "precisions_to_run", lambda spec, device="cpu": ["fp32"])
+    out = head_steps.head_step_timings([tiny_spec("ours")], rounds=1, log=lambda *a: None)
+    assert [(t.sampler, t.steps) for t in out] == list(head_steps.VARIANTS)
+    assert all(0 < t.head_ms < t.chunk_ms for t in out)

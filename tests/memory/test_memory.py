@@ -209,3 +209,19 @@ def test_the_runner_s_features_match_the_training_windows(tmp_path):
     fed = torch.stack(fed)
     # level and level difference agree to a few hundredths (dB / 60 and / 20) once the frame is inside the episode
     torch.testing.assert_close(fed[2:, :2], trained[2:, :2], atol=0.02, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["bearing_latch", "gru"])
+def test_token_dropout_zeroes_a_fraction_of_the_tokens_in_training_only(name):
+    memory = fitted(memory_spec(name, token_dropout=0.4)).memory
+    state, pose = torch.rand(2000, memory.state_dim) + 0.5, torch.rand(2000, 3)
+    torch.manual_seed(1)
+    memory.train()
+    zeroed = (memory(state, pose).abs().sum(dim=(1, 2)) == 0).float().mean().item()
+    assert 0.35 < zeroed < 0.45
+    memory.eval()
+    assert (memory(state, pose).abs().sum(dim=(1, 2)) > 0).all()
+    plain = fitted(memory_spec(name)).memory.train()
+    assert plain.params.token_dropout == 0 and (plain(state, pose).abs().sum(dim=(1, 2)) > 0).all()
+    with pytest.raises(SpecError, match="token_dropout"):
+        memory_spec(name, token_dropout=1.0)

@@ -1,6 +1,7 @@
 """``soundact bench``: one run, one table: the machine's floors, three specs' chunk latency and training
-throughput beside their floors, the simulator's speed, and (with ``--lerobot PYTHON``) LeRobot's DiffusionPolicy at
-the same architecture, run from its own environment in the same invocation so the ratio is side by side.
+throughput beside their floors, the chunk with each head and step count, the simulator's speed, and (with
+``--lerobot PYTHON``) LeRobot's DiffusionPolicy at the same architecture, run from its own environment in the same
+invocation so the ratio is side by side.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import torch
 from ..precision import native_int8_gemm
 from ..specs import PolicySpec, load_spec, resolve_spec
 from .floors import MachineFloors, measure_floors, median
+from .head_steps import HeadTiming, head_step_timings, reference_of
 from .policy_bench import SpecTiming, bench_spec, precisions_to_run
 
 # LeRobot 0.4.4's DiffusionPolicy as the side by side runs it: ResNet-18 (GroupNorm) at 212 px, 2 observation steps,
@@ -135,12 +137,12 @@ def render(floors: MachineFloors, timings: list[SpecTiming], sims: list[tuple[st
            lerobot: dict | None, lerobot_note: str, command: str, seconds: float,
            interleaved: Interleaved | None = None,
            measured: tuple[MachineFloors, MachineFloors] | None = None,
-           sim_note: str = "Not run.") -> tuple[str, list[dict]]:
+           sim_note: str = "Not run.", heads: list[HeadTiming] | None = None) -> tuple[str, list[dict]]:
     """docs/performance.md's text and performance.csv's rows, one section after another."""
     lines = _machine_section(floors, command, seconds, measured)
     csv_rows: list[dict] = []
     for section in (_chunk_section(timings), _train_section(timings), _lerobot_section(timings, lerobot, lerobot_note),
-                    _interleaved_section(interleaved), _sim_section(sims, sim_note)):
+                    _interleaved_section(interleaved), _heads_section(heads or [], lerobot), _sim_section(sims, sim_note)):
         lines += section[0]
         csv_rows += section[1]
     return "\n".join(lines) + "\n", csv_rows
@@ -272,6 +274,29 @@ def _interleaved_section(interleaved: Interleaved | None) -> tuple[list[str], li
     return lines, csv_rows
 
 
+def _heads_section(heads: list[HeadTiming], lerobot: dict | None) -> tuple[list[str], list[dict]]:
+    csv_rows: list[dict] = []
+    if not heads:
+        return [], csv_rows
+    lr_chunk = float(lerobot["chunk_ms_median"]) if lerobot else float("nan")
+    lines = ["", "## The chunk with each head and step count", "",
+             "Each spec with only its head changed: DDIM 16 (the paper's sampler), DPM-Solver++ 4, and the flow head at "
+             "1, 2 and 4 Euler steps; batch 1, random weights, medians of rounds that take every variant in turn. "
+             "Speed-up = DDIM 16's chunk (same spec and precision) / this row's"
+             + ("; against LeRobot = LeRobot's DiffusionPolicy chunk (fp32, DDIM 16, above) / this row's, for the "
+                "spec of its architecture." if lerobot else "."), "",
+             "| spec | precision | head | evaluations | chunk ms | head ms | speed-up | against LeRobot |",
+             "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for t in heads:
+        ref = reference_of(heads, t)
+        vs_lr = lr_chunk / t.chunk_ms if t.spec == LEROBOT_EQUIVALENT["name"] else float("nan")
+        lines.append(f"| {t.spec} | {t.precision} | {t.sampler} | {t.steps} | {t.chunk_ms:.1f} | {t.head_ms:.1f} | "
+                     f"{ref.chunk_ms / t.chunk_ms:.2f}x | {_fmt(vs_lr, 2)}{'x' if vs_lr == vs_lr else ''} |")
+        csv_rows.append({"section": "heads", "spec": t.spec, "precision": t.precision,
+                         "part": f"{t.sampler} {t.steps}", "value": round(t.chunk_ms, 3), "unit": "ms", "floor": ""})
+    return lines, csv_rows
+
+
 def _sim_section(sims: list[tuple[str, float]], sim_note: str) -> tuple[list[str], list[dict]]:
     csv_rows: list[dict] = []
     lines = ["", "## Simulator", ""]
@@ -318,6 +343,7 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
         except (ImportError, RuntimeError, OSError) as exc:  # no MuJoCo, no EGL: the other figures still count
             sim_note = f"Not run: {type(exc).__name__}: {exc}"
             log(f"the simulator could not run ({type(exc).__name__}: {exc}); the report is written without it")
+    heads = head_step_timings(_head_specs(quick), rounds=2 if quick else max(rounds, 3), device=dev, log=log)
     log("the machine's floors again ...")
     at_start, at_end = floors, measure_floors(dev)
     floors = at_start.best_of(at_end)  # the floors are the machine at its fastest in this run
@@ -336,9 +362,14 @@ def run_bench(out_md: str | Path = "docs/performance.md", out_csv: str | Path | 
             note = f"the probe did not give a result: {exc}"
     command = "soundact " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("soundact") else "soundact bench"
     md, rows = render(floors, timings, sims, lerobot, note, command, time.time() - t0, interleaved,
-                      measured=(at_start, at_end), sim_note=sim_note)
+                      measured=(at_start, at_end), sim_note=sim_note, heads=heads)
     _write_report(Path(out_md), out_csv, md, rows, {"floors": floors.as_dict(), "lerobot": lerobot})
     return md
+
+
+def _head_specs(quick: bool) -> list[PolicySpec]:
+    specs = [load_spec("ours", "cpu"), resolve_spec(LEROBOT_EQUIVALENT, "lerobot_dp_equivalent"), load_spec("ours")]
+    return specs[:1] if quick else specs
 
 
 def _spec_timings(dev: torch.device, floors: MachineFloors, *, repeats: int, paper_train_batch: int | None,

@@ -24,7 +24,7 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
 from ..accel.packed_conv import packed_weights
 from .params import DiffusionUnetParams
-from .unet_head import UnetHead, randn
+from .unet_head import UnetHead, blend_prefix, randn
 
 _SAMPLERS: dict[str, type] = {
     "ddim": DDIMScheduler,
@@ -101,15 +101,17 @@ class DiffusionUnetHead(UnetHead):
         reference: bool = False,
         prefix: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
+        prefix_weight: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``reference=True`` runs the plain per-step UNet (the FiLM projections recomputed every step) that the
         default planned path is tested against. ``prefix`` [B, d, action_dim]: the first ``d`` actions are given
         (already committed, for real-time chunking): after every step they are put back at that step's noise level
-        (inpainting, with one fixed noise draw), and they come out exactly. ``noise`` [B, horizon, action_dim]: the
+        (inpainting, with one fixed noise draw), and they come out exactly; ``prefix_weight`` [d] softens that per
+        step (:func:`~.unet_head.blend_prefix`). ``noise`` [B, horizon, action_dim]: the
         starting noise, instead of a draw (with a deterministic sampler the trajectory is then a function of it:
         what distillation pairs with it)."""
         self._check_cond(cond)
-        hold = self.check_prefix(prefix, cond.shape[0], cond.device)
+        hold, weight = self.check_prefix(prefix, cond.shape[0], cond.device, prefix_weight)
         if num_inference_steps is not None and not 1 <= num_inference_steps <= self.params.num_train_timesteps:
             raise ValueError(
                 f"num_inference_steps must be in [1, {self.params.num_train_timesteps}], got {num_inference_steps}"
@@ -131,7 +133,7 @@ class DiffusionUnetHead(UnetHead):
                 out = self.unet(x, t, cond).float()
                 with torch.autocast(device_type=device.type, enabled=False):
                     x = sched.step(out, t, x, generator=generator).prev_sample.float()
-                x = self._inpaint(x, hold, noise, timesteps, i)
+                x = self._inpaint(x, hold, weight, noise, timesteps, i)
             return x
         ctx, fp32, packed = self._loop_context(device)
         with ctx:
@@ -143,24 +145,22 @@ class DiffusionUnetHead(UnetHead):
                 out = self._denoise(x, plan[i])
             with torch.autocast(device_type=device.type, enabled=False):
                 x = sched.step(out, t, x, generator=generator).prev_sample.float()
-            x = self._inpaint(x, hold, noise, timesteps, i)
+            x = self._inpaint(x, hold, weight, noise, timesteps, i)
         return x
 
-    def _inpaint(self, x: torch.Tensor, hold: torch.Tensor | None, noise: torch.Tensor | None,
-                 timesteps: list, i: int) -> torch.Tensor:
+    def _inpaint(self, x: torch.Tensor, hold: torch.Tensor | None, weight: torch.Tensor | None,
+                 noise: torch.Tensor | None, timesteps: list, i: int) -> torch.Tensor:
         """After step ``i``: the committed prefix at the noise level of the next timestep (clean after the last)."""
         if hold is None or hold.shape[1] == 0:
             return x
         assert noise is not None
         d = hold.shape[1]
-        x = x.clone()
-        if i + 1 < len(timesteps):
-            t = torch.as_tensor([int(timesteps[i + 1])] * x.shape[0])
-            with torch.autocast(device_type=x.device.type, enabled=False):
-                x[:, :d] = self._train_scheduler.add_noise(hold, noise[:, :d], t.to(x.device))  # type: ignore[attr-defined]
-        else:
-            x[:, :d] = hold
-        return x
+        if i + 1 == len(timesteps):
+            return blend_prefix(x, hold, weight)
+        t = torch.as_tensor([int(timesteps[i + 1])] * x.shape[0])
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            target = self._train_scheduler.add_noise(hold, noise[:, :d], t.to(x.device))  # type: ignore[attr-defined]
+        return blend_prefix(x, target, weight)
 
     def extra_repr(self) -> str:
         p = self.params

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from ..accel.packed_conv import packed_weights
 from .params import MAX_FLOW_STEPS, FlowUnetParams
-from .unet_head import UnetHead, randn
+from .unet_head import UnetHead, blend_prefix, randn
 
 TIME_SCALE = 1000.0
 
@@ -82,11 +82,13 @@ class FlowUnetHead(UnetHead):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None,
                num_inference_steps: int | None = None, reference: bool = False,
-               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None,
+               prefix_weight: torch.Tensor | None = None) -> torch.Tensor:
         """``num_inference_steps`` solver steps (default the params'). ``prefix`` [B, d, action_dim]: the first
         ``d`` actions are given (already committed): they are held on the path (inpainted) at every step and come
-        out exactly. ``reference=True`` runs the plain UNet each evaluation (the FiLM projections recomputed), which
-        the planned path is tested against."""
+        out exactly; ``prefix_weight`` [d] softens that per step (:func:`~.unet_head.blend_prefix`).
+        ``reference=True`` runs the plain UNet each evaluation (the FiLM projections recomputed), which the planned
+        path is tested against."""
         self._check_cond(cond)
         steps = self.params.num_inference_steps if num_inference_steps is None else num_inference_steps
         if not isinstance(steps, int) or not 1 <= steps <= MAX_FLOW_STEPS:
@@ -96,7 +98,7 @@ class FlowUnetHead(UnetHead):
         if noise is not None and tuple(noise.shape) != shape:
             raise ValueError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
         noise = randn(shape, generator, device) if noise is None else noise.to(device=device, dtype=torch.float32)
-        hold = self.check_prefix(prefix, cond.shape[0], device)
+        hold, weight = self.check_prefix(prefix, cond.shape[0], device, prefix_weight)
         times, edges = self.solver_times(steps)
         ctx, fp32, packed = self._loop_context(device)
         if reference:
@@ -111,29 +113,22 @@ class FlowUnetHead(UnetHead):
                 with ctx, packed_weights(packed):
                     return self._denoise(x, plan[k])
 
-        x = self._held(noise, noise, hold, 0.0)
+        def held(x: torch.Tensor, t: float) -> torch.Tensor:  # x with the prefix where its path is at time t
+            return x if hold is None else blend_prefix(x, (1 - t) * noise[:, : hold.shape[1]] + t * hold, weight)
+
+        x = held(noise, 0.0)
         per_step = 1 if self.params.solver == "euler" else 2
         for i in range(steps):  # the solver's arithmetic in fp32: the velocities come out as fp32
             dt = float(edges[i + 1] - edges[i])
             v = velocity(x, per_step * i)
             if per_step == 2:
-                half = self._held(x + 0.5 * dt * v, noise, hold, float(edges[i]) + 0.5 * dt)
+                half = held(x + 0.5 * dt * v, float(edges[i]) + 0.5 * dt)
                 v = velocity(half, per_step * i + 1)
-            x = self._held(x + dt * v, noise, hold, float(edges[i + 1]))
+            x = held(x + dt * v, float(edges[i + 1]))
         if self.params.clip_sample:
             x = x.clamp(-1.0, 1.0)
-        if hold is not None:
-            x[:, : hold.shape[1]] = hold  # exactly what was committed, clip or not
-        return x
-
-    @staticmethod
-    def _held(x: torch.Tensor, noise: torch.Tensor, hold: torch.Tensor | None, t: float) -> torch.Tensor:
-        """``x`` with its first ``d`` steps put where the path through the committed actions is at time ``t``."""
-        if hold is None or hold.shape[1] == 0:
-            return x
-        d = hold.shape[1]
-        x = x.clone()
-        x[:, :d] = (1 - t) * noise[:, :d] + t * hold
+        if hold is not None:  # exactly what was committed where it is kept, clip or not (soft steps: as they are)
+            x = blend_prefix(x, hold, None if weight is None else (weight == 1).float())
         return x
 
     def extra_repr(self) -> str:

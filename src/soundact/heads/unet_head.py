@@ -41,6 +41,23 @@ def randn(shape: tuple[int, ...], generator: torch.Generator | None, device: tor
     return torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
 
 
+def blend_prefix(x: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """``x`` with its first ``d`` steps replaced by ``target`` [B, d, A] (hard inpainting), or, with per-step
+    weights ``w`` [d], moved to ``w * target + (1 - w) * x`` (soft inpainting: a weight of 1 keeps the step, 0
+    leaves the sample free). Applied after every solver step, with ``target`` the prefix at that step's noise
+    level, a soft weight pulls the sample towards the prefix without pinning it there."""
+    d = target.shape[1]
+    if d == 0:
+        return x
+    x = x.clone()
+    if weight is None:
+        x[:, :d] = target
+    else:
+        w = weight[None, :, None]
+        x[:, :d] = w * target + (1 - w) * x[:, :d]
+    return x
+
+
 class UnetHead(ActionHead):
     """A head whose network is the FiLM UNet; subclasses give ``Params``, ``compute_loss`` and ``sample``."""
 
@@ -143,10 +160,12 @@ class UnetHead(ActionHead):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None,  # pragma: no cover
                num_inference_steps: int | None = None, reference: bool = False,
-               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+               prefix: torch.Tensor | None = None, noise: torch.Tensor | None = None,
+               prefix_weight: torch.Tensor | None = None) -> torch.Tensor:
         """Normalised trajectories ``[B, horizon, action_dim]``; ``prefix`` [B, d, action_dim] keeps given leading
-        actions exactly and samples the rest around them (real-time chunking); ``noise`` replaces the starting
-        draw."""
+        actions exactly and samples the rest around them (real-time chunking); ``prefix_weight`` [d] in [0, 1]
+        softens that per step (1: kept exactly, the default; 0: ignored; between: pulled towards it at every
+        solver step, see :func:`blend_prefix`); ``noise`` replaces the starting draw."""
         raise NotImplementedError
 
     # -- checks ----------------------------------------------------------------------------------------
@@ -160,17 +179,28 @@ class UnetHead(ActionHead):
         if tuple(actions.shape) != expected:
             raise ValueError(f"actions must have shape {list(expected)}, got {list(actions.shape)}")
 
-    def check_prefix(self, prefix: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor | None:
-        """A committed prefix for real-time chunking, ``[batch, d, action_dim]`` with ``0 <= d < horizon``."""
+    def check_prefix(self, prefix: torch.Tensor | None, batch: int, device: torch.device,
+                     weight: torch.Tensor | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(a committed prefix for real-time chunking, ``[batch, d, action_dim]`` with ``0 <= d < horizon``; its
+        per-step weights ``[d]`` in [0, 1], None where every step is kept exactly)."""
         if prefix is None:
-            return None
+            if weight is not None:
+                raise ValueError("prefix_weight was given without a prefix")
+            return None, None
         if prefix.ndim != 3 or prefix.shape[0] != batch or prefix.shape[2] != self.action_dim \
                 or not 0 <= prefix.shape[1] < self.horizon:
             raise ValueError(f"prefix must have shape [{batch}, d, {self.action_dim}] with 0 <= d < horizon "
                              f"({self.horizon}), got {list(prefix.shape)}")
         if not torch.isfinite(prefix).all():
             raise ValueError("prefix (the committed actions) contains NaN or Inf values")
-        return prefix.to(device=device, dtype=torch.float32)
+        if weight is not None:
+            if weight.ndim != 1 or weight.shape[0] != prefix.shape[1]:
+                raise ValueError(f"prefix_weight must have shape [d = {prefix.shape[1]}] (one weight per prefix "
+                                 f"step), got {list(weight.shape)}")
+            if not torch.isfinite(weight).all() or bool(((weight < 0) | (weight > 1)).any()):
+                raise ValueError(f"prefix_weight must lie in [0, 1], got {weight.tolist()}")
+            weight = None if bool((weight == 1).all()) else weight.to(device=device, dtype=torch.float32)
+        return prefix.to(device=device, dtype=torch.float32), weight
 
     def _loop_context(self, device: torch.device):
         """(autocast context of the sampling loop, packed weight kind): fp32 on a CPU (see :meth:`_fp32_on_cpu`)."""

@@ -84,8 +84,14 @@ class AudioMemory(nn.Module):
         raise NotImplementedError
 
     def forward(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-        """The memory's tokens for the fusion, [B, n_tokens, width]."""
-        return self.project(self.summary(state, pose))[:, None]
+        """The memory's tokens for the fusion, [B, n_tokens, width]; in training, ``token_dropout`` of the windows
+        get a zero token (drawn from torch's global generator, which the trainer seeds and checkpoints)."""
+        tokens = self.project(self.summary(state, pose))[:, None]
+        p = self.params.token_dropout
+        if self.training and p > 0:
+            keep = torch.rand(tokens.shape[0], 1, 1, device=tokens.device) >= p
+            tokens = tokens * keep.to(tokens.dtype)
+        return tokens
 
 
 __all__ = ["N_FEATURES", "POSE_DIMS", "AudioMemory"]

@@ -25,6 +25,12 @@ class MemoryParams(ComponentParams):
     )
     max_lag_s: float = Field(0.0006, gt=0, le=0.01, description="largest inter-channel delay searched (GCC-PHAT), "
                                                                 "seconds: the microphone spacing / 343 m/s, plus margin")
+    token_dropout: float = Field(
+        0.0, ge=0, lt=1,
+        description="in training, the fraction of windows whose memory token is zeroed (the policy must then act on "
+                    "what it sees and hears now, so it cannot lean on the memory once the target is in view); "
+                    "never at run time",
+    )
 
     @model_validator(mode="after")
     def _band(self):

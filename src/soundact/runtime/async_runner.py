@@ -19,8 +19,15 @@ the actions already committed: the one executed at the request's step and the wh
 sampled with those held fixed (inpainted at every solver step) and continues from them. However many control
 steps pass before it arrives (counted as they are consumed, never estimated from a latency), the steps it takes
 over from are ones it was given, so the switch is seamless, and the new observation shapes everything after them.
-This is the hard-masked form: it freezes the whole queue, not only the steps the delay will consume, so it reacts
-one queue later than the soft-masked guidance of the paper.
+The committed steps are always kept exactly: the queue is frozen whole, not only the steps the delay will
+consume, because how many that is is known only when the chunk arrives. ``rtc_mask`` says what else the chunk
+is given. ``"soft"`` (the default): also the previous chunk's plan beyond the queue (the steps it predicted but
+the queue never held), followed with weights that fall from 1 towards 0 as in the paper's soft mask,
+``c (e^c - 1) / (e - 1)`` with ``c`` falling linearly over those steps. So the new chunk leaves the old plan
+gradually instead of at the step after the queue. ``"hard"``: only the committed steps; the sample is free after
+them. The soft steps are inpainted with those weights at every solver step (soft inpainting, see
+:func:`~soundact.heads.unet_head.blend_prefix`), not steered by the gradient guidance the paper uses: that needs a
+backward pass through the network per step, which would double a CPU's chunk time.
 
 ``delay_steps`` injects an inference delay measured in control steps: a chunk requested at step ``s`` is taken at
 step ``s + delay_steps`` (waited for there if not ready), never earlier. It is for a simulated loop, which does not
@@ -44,6 +51,16 @@ import numpy as np
 from .errors import RunnerClosedError, RunnerConfigError
 from .runner import ChunkRecord, PolicyRunner
 
+RTC_MASKS = ("soft", "hard")
+
+
+def soft_mask(n: int) -> np.ndarray:
+    """The weights of ``n`` steps of a previous plan handed to the next chunk: ``c (e^c - 1) / (e - 1)`` with
+    ``c = (n - j) / (n + 1)`` for step ``j`` (Black, Galliker and Levine 2025's soft mask over the overlap), so
+    they fall from the first step (0.63 for 5 steps, 0.96 for 40) to nearly 0 at the plan's end."""
+    c = (n - np.arange(n)) / (n + 1.0)
+    return (c * np.expm1(c) / math.expm1(1.0)).astype(np.float32)
+
 
 @dataclass
 class _Pending:
@@ -51,6 +68,7 @@ class _Pending:
     step: int  # the control step whose observation the chunk is conditioned on
     t_request: float
     committed: int = 0  # its leading steps given as already committed (real-time chunking)
+    guided: int = 0  # then the steps given as the previous plan, followed softly
 
 
 class AsyncPolicyRunner(PolicyRunner):
@@ -65,13 +83,15 @@ class AsyncPolicyRunner(PolicyRunner):
         margin_steps: int = 1,
         latency_window: int = 5,
         real_time_chunking: bool | None = None,
+        rtc_mask: str = "soft",
         delay_steps: int | None = None,
         **kwargs,
     ):
         """``control_rate`` (Hz) defaults to the spec's; ``threshold`` fixes the queue length that triggers a
         request (in ``[0, n_action_steps - 1]``), else it is chosen from the measured latency (or from
         ``delay_steps``). ``real_time_chunking``: None (default) is on where the policy's head can take committed
-        actions, off otherwise; True where it cannot is an error."""
+        actions, off otherwise; True where it cannot is an error. ``rtc_mask``: ``"soft"`` or ``"hard"`` (see
+        the module docstring)."""
         super().__init__(policy, audio_rate=audio_rate, n_action_steps=n_action_steps, **kwargs)
         rate = self.obs_spec.control_rate if control_rate is None else control_rate
         if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) \
@@ -90,6 +110,9 @@ class AsyncPolicyRunner(PolicyRunner):
             raise RunnerConfigError(f"real_time_chunking needs a head that can continue committed actions (diffusion "
                                     f"or flow); this policy's is {self.policy.spec.head.name!r}")
         self.real_time_chunking = takes if real_time_chunking is None else bool(real_time_chunking)
+        if rtc_mask not in RTC_MASKS:
+            raise RunnerConfigError(f"rtc_mask must be one of {list(RTC_MASKS)}, got {rtc_mask!r}")
+        self.rtc_mask = rtc_mask
         if delay_steps is not None and (isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer))
                                         or not 0 <= delay_steps <= self.action_spec.horizon):
             raise RunnerConfigError(f"delay_steps must be an int in [0, horizon = {self.action_spec.horizon}], "
@@ -113,6 +136,7 @@ class AsyncPolicyRunner(PolicyRunner):
     def reset(self) -> None:
         self._drain()
         super().reset()
+        self._plan_tail = np.zeros((0, self.action_spec.dim), np.float32)  # the current chunk's plan beyond the queue
 
     def close(self) -> None:
         """Stop the worker thread (after any forward in flight)."""
@@ -139,8 +163,9 @@ class AsyncPolicyRunner(PolicyRunner):
         k = math.ceil(max(recent) * self.control_rate) + self.margin_steps
         return max(0, min(k, self.n_action_steps - 1))
 
-    def _work(self, snap: dict, committed: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-        chunk = self._predict(snap, committed)
+    def _work(self, snap: dict, committed: np.ndarray | None = None,
+              weight: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        chunk = self._predict(snap, committed, weight)
         return chunk, time.perf_counter()  # ready time taken here: the main thread may notice it later
 
     def _request(self, step: int, executed: np.ndarray | None = None) -> None:
@@ -149,11 +174,17 @@ class AsyncPolicyRunner(PolicyRunner):
         if self._executor is None:
             raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         snap = self.snapshot()
-        committed = None
+        given, weight, n_committed, n_guided = None, None, 0, 0
         if self.real_time_chunking and executed is not None:
-            committed = np.stack([executed, *self._actions])[: self.action_spec.horizon - 1].copy()
-        self._pending = _Pending(self._executor.submit(self._work, snap, committed), step, time.perf_counter(),
-                                 0 if committed is None else len(committed))
+            room = self.action_spec.horizon - 1
+            committed = np.stack([executed, *self._actions])[:room]
+            guided = self._plan_tail[: room - len(committed)] if self.rtc_mask == "soft" else committed[:0]
+            given = np.concatenate([committed, guided]).astype(np.float32)
+            n_committed, n_guided = len(committed), len(guided)
+            if n_guided:
+                weight = np.concatenate([np.ones(n_committed, np.float32), soft_mask(n_guided)])
+        self._pending = _Pending(self._executor.submit(self._work, snap, given, weight), step, time.perf_counter(),
+                                 n_committed, n_guided)
 
     def _ready(self, step: int) -> bool:
         """Whether the pending chunk is taken at ``step``: as soon as it is done, or, with an injected delay, at
@@ -172,7 +203,8 @@ class AsyncPolicyRunner(PolicyRunner):
         chunk, t_ready = pending.future.result()  # re-raises the worker's error here, in the control loop
         m = step - pending.step
         rec = ChunkRecord(index=len(self.records), requested_at_step=pending.step,
-                          latency_s=t_ready - pending.t_request, committed_steps=pending.committed)
+                          latency_s=t_ready - pending.t_request, committed_steps=pending.committed,
+                          guided_steps=pending.guided)
         self.records.append(rec)
         # n_action_steps from the step that is now: the actions are as far ahead of their observation as in a
         # synchronous loop that waited for the chunk; the chunk's later steps are its plan for those times
@@ -182,6 +214,7 @@ class AsyncPolicyRunner(PolicyRunner):
             return
         rec.used_from_step, rec.dropped_steps = step, m
         self._actions = deque(self.check_bounds(rest, rec.index, m))
+        self._plan_tail = chunk[m + self.n_action_steps:].astype(np.float32)  # its plan for the steps after those
 
     def predict_chunk(self) -> np.ndarray:
         """A chunk for the current history, predicted in the worker thread (waits for it)."""

@@ -45,6 +45,7 @@ class ChunkRecord:
     latency_s: float = float("nan")  # from the request to the chunk being ready
     dropped_steps: int = 0  # leading steps of the chunk whose time had already passed when it arrived
     committed_steps: int = 0  # leading steps given to it as already committed (real-time chunking), kept as they were
+    guided_steps: int = 0  # steps after those given as the previous chunk's plan, followed softly (rtc_mask="soft")
 
 
 @dataclass
@@ -242,13 +243,17 @@ class PolicyRunner:
         return self.batch_from(self.snapshot())
 
     # -- prediction ------------------------------------------------------------------------------------
-    def _predict(self, snap: dict[str, np.ndarray], committed: np.ndarray | None = None) -> np.ndarray:
+    def _predict(self, snap: dict[str, np.ndarray], committed: np.ndarray | None = None,
+                 weight: np.ndarray | None = None) -> np.ndarray:
         """One chunk ``[horizon, dim]`` from a snapshot, checked before anyone can execute it; ``committed``
-        [d, dim]: its first ``d`` actions, already committed to the arm (real-time chunking)."""
+        [d, dim]: its first ``d`` actions, already committed to the arm or planned (real-time chunking), each kept
+        as firmly as ``weight`` [d] says (all exactly without one)."""
         batch = self.batch_from(snap)
         kwargs = {}
         if committed is not None and len(committed):
             kwargs["prefix"] = torch.from_numpy(np.asarray(committed, np.float32))[None].to(self.device)
+            if weight is not None:
+                kwargs["prefix_weight"] = torch.from_numpy(np.asarray(weight, np.float32))
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast_bf16):
             actions = self.policy.predict_action_chunk(batch, generator=self.generator, **kwargs)
         index = self.chunks_predicted
