@@ -5,9 +5,9 @@ it:
 - ``sync``: :class:`PolicyRunner`, the evaluation runner (the loop waits for every chunk; no delay);
 - ``async``: :class:`AsyncPolicyRunner` with an injected inference delay of ``--delay-steps`` control steps (4 at
   20 Hz is 200 ms), the next chunk sampled independently of the queue it replaces;
-- ``async+rtc``: the same delay, the chunk sampled with the committed actions held and the previous plan beyond
-  them followed softly (real-time chunking with its soft mask, the runner's default);
-- ``async+rtc-hard``: the same, with only the committed actions held (the hard mask).
+- ``async+rtc``: the same delay, the chunk sampled with the committed actions held (real-time chunking with the
+  hard mask, the runner's default);
+- ``async+rtc-soft``: the same, and the previous plan beyond them followed softly (the soft mask).
 For each: the success rate, and the jerk at the chunk seams. The executed actions are per-step translations, so
 the jerk at step t is the second difference ``a[t] - 2 a[t-1] + a[t-2]`` (m per step^3, scaled here to mm). A seam
 is the first step a chunk is used from, and with real-time chunking also the first step after its committed prefix
@@ -35,7 +35,7 @@ from soundact.sim.scenarios import scenario_set
 from soundact.sim.sounds import FS
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "real-time-chunking.md"
-RUNNERS = ("sync", "async", "async+rtc", "async+rtc-hard")
+RUNNERS = ("sync", "async", "async+rtc", "async+rtc-soft")
 
 
 class Recorder:
@@ -109,7 +109,7 @@ def main() -> None:
         else:
             runner = AsyncPolicyRunner(policy, audio_rate=FS, delay_steps=args.delay_steps,
                                        real_time_chunking=name != "async",
-                                       rtc_mask="hard" if name.endswith("hard") else "soft")
+                                       rtc_mask="soft" if name.endswith("soft") else "hard")
         rec = Recorder(runner)
         try:
             report = evaluate(policy, setting, scenarios=scenarios, runner=runner, progress=False)

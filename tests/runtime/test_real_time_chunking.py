@@ -54,7 +54,8 @@ def _run(runner, steps):
 def test_each_request_is_handed_what_is_committed_and_the_switch_is_inside_it():
     policy = PrefixEchoPolicy()
     n, delay = 8, 3
-    with AsyncPolicyRunner(policy, n_action_steps=n, delay_steps=delay, rtc_mask="hard") as runner:
+    with AsyncPolicyRunner(policy, n_action_steps=n, delay_steps=delay) as runner:
+        assert runner.rtc_mask == "hard"  # the default
         assert runner.real_time_chunking and runner.stats().threshold == delay + 1
         actions = _run(runner, 60)
         records = [r for r in runner.records if r.used_from_step is not None]
@@ -73,8 +74,7 @@ def test_each_request_is_handed_what_is_committed_and_the_switch_is_inside_it():
 def test_the_soft_mask_also_hands_the_previous_plan_beyond_the_queue_with_falling_weights():
     policy = PrefixEchoPolicy()
     n, delay, horizon = 8, 3, 16
-    with AsyncPolicyRunner(policy, n_action_steps=n, delay_steps=delay) as runner:
-        assert runner.rtc_mask == "soft"
+    with AsyncPolicyRunner(policy, n_action_steps=n, delay_steps=delay, rtc_mask="soft") as runner:
         actions = _run(runner, 60)
         records = [r for r in runner.records if r.used_from_step is not None]
     committed = delay + 2  # the executed action and the queue behind it
@@ -127,7 +127,7 @@ def test_bad_settings_are_refused():
     runner = AsyncPolicyRunner(mlp)  # by default: off where the head cannot
     assert not runner.real_time_chunking
     runner.close()
-    with pytest.raises(ValueError, match=r"rtc_mask must be one of \['soft', 'hard'\], got 'gentle'"):
+    with pytest.raises(ValueError, match=r"rtc_mask must be one of \['hard', 'soft'\], got 'gentle'"):
         AsyncPolicyRunner(PrefixEchoPolicy(), rtc_mask="gentle")
 
 

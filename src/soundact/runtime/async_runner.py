@@ -21,11 +21,12 @@ steps pass before it arrives (counted as they are consumed, never estimated from
 over from are ones it was given, so the switch is seamless, and the new observation shapes everything after them.
 The committed steps are always kept exactly: the queue is frozen whole, not only the steps the delay will
 consume, because how many that is is known only when the chunk arrives. ``rtc_mask`` says what else the chunk
-is given. ``"soft"`` (the default): also the previous chunk's plan beyond the queue (the steps it predicted but
-the queue never held), followed with weights that fall from 1 towards 0 as in the paper's soft mask,
-``c (e^c - 1) / (e - 1)`` with ``c`` falling linearly over those steps. So the new chunk leaves the old plan
-gradually instead of at the step after the queue. ``"hard"``: only the committed steps; the sample is free after
-them. The soft steps are inpainted with those weights at every solver step (soft inpainting, see
+is given. ``"hard"`` (the default): nothing; the sample is free after the committed steps. ``"soft"``: also the
+previous chunk's plan beyond the queue (the steps it predicted but the queue never held), followed with weights
+that fall towards 0 as in the paper's soft mask, ``c (e^c - 1) / (e - 1)`` with ``c`` falling linearly over those
+steps. So the new chunk leaves the old plan gradually instead of at the step after the queue: smoother seams,
+but the old plan then covers most of the steps the new chunk executes, so it reacts later to what it sees (with
+a 200 ms delay the soft mask halved the largest seam jerk and lost success; docs/training.md). The soft steps are inpainted with those weights at every solver step (soft inpainting, see
 :func:`~soundact.heads.unet_head.blend_prefix`), not steered by the gradient guidance the paper uses: that needs a
 backward pass through the network per step, which would double a CPU's chunk time.
 
@@ -51,7 +52,7 @@ import numpy as np
 from .errors import RunnerClosedError, RunnerConfigError
 from .runner import ChunkRecord, PolicyRunner
 
-RTC_MASKS = ("soft", "hard")
+RTC_MASKS = ("hard", "soft")
 
 
 def soft_mask(n: int) -> np.ndarray:
@@ -83,14 +84,14 @@ class AsyncPolicyRunner(PolicyRunner):
         margin_steps: int = 1,
         latency_window: int = 5,
         real_time_chunking: bool | None = None,
-        rtc_mask: str = "soft",
+        rtc_mask: str = "hard",
         delay_steps: int | None = None,
         **kwargs,
     ):
         """``control_rate`` (Hz) defaults to the spec's; ``threshold`` fixes the queue length that triggers a
         request (in ``[0, n_action_steps - 1]``), else it is chosen from the measured latency (or from
         ``delay_steps``). ``real_time_chunking``: None (default) is on where the policy's head can take committed
-        actions, off otherwise; True where it cannot is an error. ``rtc_mask``: ``"soft"`` or ``"hard"`` (see
+        actions, off otherwise; True where it cannot is an error. ``rtc_mask``: ``"hard"`` or ``"soft"`` (see
         the module docstring)."""
         super().__init__(policy, audio_rate=audio_rate, n_action_steps=n_action_steps, **kwargs)
         rate = self.obs_spec.control_rate if control_rate is None else control_rate
