@@ -8,7 +8,7 @@ This module imports nothing, so every other module can import it.
 
 from __future__ import annotations
 
-__all__ = ["DatasetError", "SoundactError", "TrainingError"]
+__all__ = ["DatasetError", "PolicyConfigError", "SoundactError", "TrainingError"]
 
 
 class SoundactError(Exception):
@@ -21,3 +21,8 @@ class TrainingError(SoundactError, ValueError):
 
 class DatasetError(SoundactError, ValueError):
     """A dataset that cannot be read or an episode that cannot be written; the message says where and why."""
+
+
+class PolicyConfigError(SoundactError, ValueError):
+    """A run-time setting of a built policy that does not exist (head weights, ...). Here rather than in
+    ``policy`` so that the layers below the policy (``accel``) can raise it without importing the policy."""

@@ -14,7 +14,7 @@ import torch
 from pydantic import ValidationError
 from torch import nn
 
-from .errors import SoundactError
+from .errors import PolicyConfigError, SoundactError
 from .finite import all_finite
 from .normalizer import Normalizer
 from .registry import RegistryError, get_component
@@ -56,10 +56,6 @@ def build_component(kind: str, cs: ComponentSpec, path: str, **context) -> Any: 
 
 class ObservationError(SoundactError, ValueError):
     """An observation batch that does not fit the policy's spec."""
-
-
-class PolicyConfigError(SoundactError, ValueError):
-    """A run-time setting of a built policy that does not exist (head weights, ...)."""
 
 
 class SoundActPolicy(nn.Module):

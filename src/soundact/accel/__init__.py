@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 import torch
 
+from ..errors import PolicyConfigError
 from .layouts import channels_last_encoders, prepare_for_cpu_inference, prepare_for_cpu_training
 
 __all__ = ["channels_last_encoders", "compile_head", "prepare_for_cpu_inference", "prepare_for_cpu_training",
@@ -40,8 +41,6 @@ def set_head_weights(policy: Any, kind: str) -> None:
     """Which weight copies the diffusion head's large convolutions use on a CPU: ``auto`` (bf16 copies under bf16 on
     a native-bf16 CPU), ``fp32`` or ``int8`` (:mod:`.packed_conv`). A head without packed weights is left as it
     is."""
-    from ..policy import PolicyConfigError
-
     if kind not in HEAD_WEIGHTS:
         raise PolicyConfigError(f"head weights must be auto, fp32 or int8, got {kind!r}")
     if hasattr(policy.head, "cpu_weights"):
