@@ -34,8 +34,10 @@ def tiny_spec(name: str = "ours", **training):
     return load_spec(SPECS / f"{name}.yaml", "cpu", TINY, *([{"training": training}] if training else []))
 
 
-def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, audio_rate: int = 16000, seed: int = 0):
-    """A small episode store whose action depends on which channel is louder (a learnable audio cue)."""
+def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, audio_rate: int = 16000, seed: int = 0,
+                    info_of=None):
+    """A small episode store whose action depends on which channel is louder (a learnable audio cue); ``info_of(e)``
+    adds to episode ``e``'s info."""
     import numpy as np
 
     from soundact.data.store import EpisodeStore
@@ -56,7 +58,7 @@ def synthetic_store(path, episodes: int = 3, steps: int = 12, image: int = 24, a
             timestamp=np.arange(steps) / 20.0,
             audio=audio.astype(np.float32),
             audio_index=(np.arange(steps) + 1) * per_step,
-            info={"side": "left" if side < 0 else "right"},
+            info={"side": "left" if side < 0 else "right", **(info_of(e) if info_of else {})},
         )
     return store
 

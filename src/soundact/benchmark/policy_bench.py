@@ -81,8 +81,11 @@ def random_batch(spec: PolicySpec, batch: int, with_action: bool = False, seed: 
         out["action"] = torch.randn(batch, a.horizon, a.dim, generator=g)
     if history_steps:
         from ..memory.features import N_FEATURES
+        from ..registry import get_component
 
-        out["history"] = 0.3 * torch.randn(batch, history_steps, N_FEATURES, generator=g)
+        assert spec.memory is not None  # (history_steps is asked for only with a memory)
+        n_features = getattr(get_component("memory", spec.memory.name), "n_features", N_FEATURES)
+        out["history"] = 0.3 * torch.randn(batch, history_steps, n_features, generator=g)
         out["history_state"] = torch.randn(batch, history_steps, o.state_dim, generator=g)
         out["history_mask"] = torch.ones(batch, history_steps, dtype=torch.bool)
     return {k: v.to(device) for k, v in out.items()}  # drawn on the CPU, so every device sees the same numbers

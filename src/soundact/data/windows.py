@@ -188,7 +188,15 @@ class ObservationWindows(Dataset):
         s0, T = int(self._ep_start[e]), int(self._ep_len[e])
         ends = torch.tensor([self._resampler.end_index(int(self._audio_index[s0 + t]) - int(self._audio_start[e]))
                              for t in range(T)])
-        return memory.episode_features(self._whole_audio(e), ends).float().cpu()
+        privileged = None
+        if getattr(memory, "privileged", ()):  # an oracle's ground truth, from the episode's info
+            info = self.store.episode_info(e)
+            privileged = {name: info.get(name) for name in memory.privileged}
+            try:
+                memory.check_privileged(privileged)
+            except ValueError as exc:
+                raise DatasetError(f"{self.store.path}: episode {e}'s info: {exc}") from exc
+        return memory.episode_features(self._whole_audio(e), ends, privileged).float().cpu()
 
     def _episode_features(self, e: int) -> torch.Tensor:
         return self._features[e]

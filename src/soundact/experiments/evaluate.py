@@ -305,7 +305,10 @@ def _play_episode(env, runner: PolicyRunner, sc, video: str | Path | None):
     from ..sim.sounds import FS as SIM_AUDIO_RATE
 
     obs, info = env.reset(seed=sc.seed, options={"scenario": sc})
-    runner.reset()
+    if getattr(getattr(runner, "memory", None), "privileged", ()):  # an oracle memory: the scenario's ground truth
+        runner.reset(privileged={"clock_xy": [float(v) for v in sc.clock_xy]})
+    else:
+        runner.reset()
     frames, sound = ([obs["image"]], [obs["audio"]]) if video else ([], [])
     steps, done = 0, False
     watch = EpisodeWatch(env, info)

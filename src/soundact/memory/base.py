@@ -16,6 +16,8 @@ audio_seconds=...)``.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -30,6 +32,10 @@ class AudioMemory(nn.Module):
     n_tokens: int = 1
     state_dim: int
     summary_dim: int
+    n_features: int = N_FEATURES  # the width of each step's features
+    # privileged values the memory reads besides the audio (simulation only: an oracle's ground truth), by name;
+    # training gives them from each episode's info, the runner from ``reset(privileged=...)``
+    privileged: tuple[str, ...] = ()
 
     def __init__(self, params: MemoryParams, *, width: int, sample_rate: int, state_dim: int, audio_channels: int,
                  control_rate: float, audio_seconds: float | None = None):
@@ -54,14 +60,32 @@ class AudioMemory(nn.Module):
         self.project = nn.Sequential(nn.Linear(self.summary_dim, width), nn.Mish(), nn.Linear(width, width))
 
     # -- features (the same function for training and the runner) -------------------------------------------------
-    def step_features(self, frames: torch.Tensor) -> torch.Tensor:
-        """``frames`` [B, 2, frame] at the policy's rate -> features [B, N_FEATURES]."""
+    def step_features(self, frames: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
+        """``frames`` [B, 2, frame] at the policy's rate -> features [B, n_features]; ``privileged``: the values
+        :attr:`privileged` names (ignored by a memory that names none)."""
         return spatial_features(frames, self.sample_rate, self.params.band_hz, self.params.max_lag_s)
 
-    def episode_features(self, audio: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+    def episode_features(self, audio: torch.Tensor, ends: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
         """Every step of an episode: ``audio`` [C, n] at the policy's rate, ``ends`` [T] where each step's audio
-        ends -> [T, N_FEATURES]."""
+        ends -> [T, n_features]; ``privileged`` as for :meth:`step_features`, from the episode's info."""
         return episode_features(audio, ends, self.sample_rate, self.frame, self.params.band_hz, self.params.max_lag_s)
+
+    def check_privileged(self, privileged: dict | None) -> list[float]:
+        """The one privileged value this memory reads (an (x, y) pair), or a clear error saying where it comes from."""
+        (name,) = self.privileged
+        value = (privileged or {}).get(name)
+        try:
+            xy = [float(v) for v in value]  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            xy = []
+        if len(xy) != 2 or not all(math.isfinite(v) for v in xy):
+            raise ValueError(
+                f"the {type(self).__name__} memory reads the simulator's {name!r} (an (x, y) pair in metres), "
+                f"privileged information only a simulation has; got {value!r}. Training reads it from each "
+                f"episode's info (datasets collected by `soundact sim collect` have it); a runner needs "
+                f"reset(privileged={{{name!r}: (x, y)}}), which `soundact eval` gives. On a robot there is none."
+            )
+        return xy
 
     # -- the state ------------------------------------------------------------------------------------------------
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> torch.Tensor:

@@ -52,5 +52,11 @@ class BearingLatchParams(MemoryParams):
     horizon_s: float = Field(10.0, gt=0, le=600, description="the age (seconds since last heard) that reads as 1")
 
 
+class OracleLatchParams(MemoryParams):
+    threshold_db: float = Field(-45.0, ge=-120, le=0, description="band level (dBFS) above which a step counts as "
+                                                                   "hearing the source (as bearing_latch's)")
+    horizon_s: float = Field(10.0, gt=0, le=600, description="the age (seconds since last heard) that reads as 1")
+
+
 class GruMemoryParams(MemoryParams):
     hidden: int = Field(64, ge=4, le=1024, description="GRU hidden size (the memory's state)")

@@ -135,9 +135,9 @@ class AsyncPolicyRunner(PolicyRunner):
             except Exception:  # a failed chunk of an episode being abandoned is of no use to anyone
                 pass
 
-    def reset(self) -> None:
+    def reset(self, privileged: dict | None = None) -> None:
         self._drain()
-        super().reset()
+        super().reset(privileged)
         self._plan_tail = np.zeros((0, self.action_spec.dim), np.float32)  # the current chunk's plan beyond the queue
 
     def close(self) -> None:

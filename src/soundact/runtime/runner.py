@@ -119,8 +119,10 @@ class PolicyRunner:
         self.action_bounds = norm.bounds("action", ACTION_MARGIN) if norm is not None and norm.is_fitted else None
         self.reset()
 
-    def reset(self) -> None:
-        """Start an episode: empty histories and queue, the seed's generator, fresh stats."""
+    def reset(self, privileged: dict | None = None) -> None:
+        """Start an episode: empty histories and queue, the seed's generator, fresh stats. ``privileged``: the
+        episode's ground truth for a memory that reads some (an oracle, in simulation; ``soundact eval`` gives it)."""
+        self.privileged = self._check_privileged(privileged)
         self._images: deque = deque(maxlen=self.obs_spec.n_obs_steps)
         self._states: deque = deque(maxlen=self.obs_spec.n_obs_steps)
         self._actions: deque = deque()
@@ -136,6 +138,16 @@ class PolicyRunner:
         self._discarded = 0
         # the memory starts each episode empty: what it heard in the last one must not steer this one
         self.memory_state = self.memory.initial_state(1, self.device) if self.memory is not None else None
+
+    def _check_privileged(self, privileged: dict | None) -> dict | None:
+        needs = getattr(self.memory, "privileged", ())
+        if not needs or privileged is None:
+            return None  # (a missing value is refused at the first step: the constructor resets without one)
+        try:
+            self.memory.check_privileged(privileged)  # type: ignore[union-attr]
+        except ValueError as exc:
+            raise RunnerConfigError(f"reset(privileged=...): {exc}") from exc
+        return {name: privileged[name] for name in needs}
 
     # -- observations ----------------------------------------------------------------------------------
     def check_observation(self, obs, audio_rate: int | None = None) -> _Observation:
@@ -210,9 +222,14 @@ class PolicyRunner:
         the memory hears every step, not only those a chunk is predicted at)."""
         memory = self.memory
         assert memory is not None and self.memory_state is not None  # called only for a policy with a memory
+        if memory.privileged and self.privileged is None:
+            raise RunnerConfigError(
+                f"this policy's {type(memory).__name__} reads privileged ground truth ({', '.join(memory.privileged)}) "
+                "that only a simulation has: call reset(privileged={...}) before each episode (`soundact eval` "
+                "does); a robot cannot run it")
         frame = self.audio.latest(memory.frame)[None, :2].to(self.device)
         pose = torch.from_numpy(state[None, :3]).to(self.device)
-        self.memory_state = memory.step(self.memory_state, memory.step_features(frame), pose)
+        self.memory_state = memory.step(self.memory_state, memory.step_features(frame, self.privileged), pose)
 
     def _push(self, obs: dict, audio_rate: int | None) -> None:
         self._commit(self.check_observation(obs, audio_rate))

@@ -1,0 +1,63 @@
+"""``oracle_latch``: the upper bound of an audio memory, for simulation only. While the source is heard it latches
+where the source truly is, read from the simulator (privileged information no microphone gives), and afterwards it
+tells the policy that position relative to the arm, exactly.
+
+It answers one question of the memory settings: when a policy with a memory fails, is its estimate of where the
+sound came from to blame, or what the policy does with one? A policy that fails with this memory too fails at the
+second. Nothing in it is learned but the projection to the fusion's width.
+
+When the source counts as heard is decided as :mod:`.bearing_latch` decides it, from the band level of the stereo
+frame, so the oracle knows no more than a perfect listener: before the sound starts it knows nothing.
+
+The privileged value is ``clock_xy``, the source's (x, y) in the world frame (m): from each training episode's
+info (the simulator's collector writes it), and in the runner from ``PolicyRunner.reset(privileged=...)``, which
+``soundact eval`` fills from the scenario. On a robot there is no such value, and the runner refuses the policy.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .base import AudioMemory
+from .features import LEVEL, N_FEATURES
+from .params import OracleLatchParams
+
+# state layout: heard (0/1), the latched source position (x, y), the age (steps since last heard)
+HEARD, SOURCE, AGE = 0, slice(1, 3), 3
+XY = slice(N_FEATURES, N_FEATURES + 2)  # where the features carry the privileged source position
+
+
+class OracleLatchMemory(AudioMemory):
+    """Latches the true source position while the source is heard (simulation only; see the module docstring)."""
+
+    Params = OracleLatchParams
+    state_dim = 4
+    summary_dim = 4
+    n_features = N_FEATURES + 2
+    privileged = ("clock_xy",)
+
+    def step_features(self, frames: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
+        return self._with_source(super().step_features(frames), privileged)
+
+    def episode_features(self, audio: torch.Tensor, ends: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
+        return self._with_source(super().episode_features(audio, ends), privileged)
+
+    def _with_source(self, features: torch.Tensor, privileged: dict | None) -> torch.Tensor:
+        xy = self.check_privileged(privileged)
+        source = torch.as_tensor(xy, dtype=features.dtype, device=features.device).expand(*features.shape[:-1], 2)
+        return torch.cat([features, source], dim=-1)
+
+    def step(self, state: torch.Tensor, features: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        p: OracleLatchParams = self.params  # type: ignore[assignment]
+        active = features[:, LEVEL:LEVEL + 1] * 60.0 - p.threshold_db > 0
+        heard = torch.where(active, torch.ones_like(state[:, HEARD:HEARD + 1]), state[:, HEARD:HEARD + 1])
+        source = torch.where(active, features[:, XY].to(state.dtype), state[:, SOURCE])
+        age = torch.where(active, torch.zeros_like(heard), state[:, AGE:] + 1.0)
+        return torch.cat([heard, source, age], dim=1)
+
+    def summary(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        p: OracleLatchParams = self.params  # type: ignore[assignment]
+        heard = state[:, HEARD:HEARD + 1]
+        offset = (state[:, SOURCE] - pose[:, :2].to(state.dtype)) * heard  # the source, seen from the arm
+        age = (state[:, AGE:] / (p.horizon_s * self.control_rate)).clamp(max=1.0)
+        return torch.cat([heard, offset * 5.0, age], dim=1)  # offsets in units of 20 cm
