@@ -1,5 +1,6 @@
 """The surfaces of the few-step heads, real-time chunking and distillation, generated: a flow head's params in a spec,
-a committed prefix of any shape or value, an async runner's delay and chunking settings, a step count through
+a committed prefix of any shape or value and its soft weights, an async runner's delay, chunking settings and mask,
+an oracle memory's ground truth, a step count through
 ``soundact eval --inference-steps`` and ``soundact distill``, a memory's params. Each bad case ends in a
 ``SoundactError`` naming what was wrong (through the CLI: exit 2, one ``error:`` line, no traceback); each good
 one works."""
@@ -24,7 +25,8 @@ ANY_VALUE = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
                       st.lists(st.integers(-5, 300), max_size=4))
 FLOW_FIELDS = ["num_inference_steps", "solver", "time_sampling", "u_shape", "clip_sample", "down_dims",
                "kernel_size", "n_groups", "step_embed_dim", "scheduler", "steps"]
-MEMORY_FIELDS = ["history_steps", "frame_s", "band_hz", "max_lag_s", "threshold_db", "half_life_s", "horizon_s"]
+MEMORY_FIELDS = ["history_steps", "frame_s", "band_hz", "max_lag_s", "threshold_db", "half_life_s", "horizon_s",
+                 "token_dropout"]
 
 
 @fuzz(120)
@@ -104,6 +106,68 @@ def test_an_async_runner_s_delay_and_chunking_settings(flow_policy, delay, thres
         err = refused(lambda: AsyncPolicyRunner(flow_policy, delay_steps=delay, threshold=threshold,
                                                 real_time_chunking=rtc), f"delay {delay!r} threshold {threshold!r}")
         assert ("delay_steps" in str(err)) or ("threshold" in str(err))
+
+
+WEIGHT_VALUES = st.sampled_from([0.0, 0.3, 1.0, -0.01, 1.01, math.nan, math.inf, -math.inf])
+
+
+@fuzz(60)
+@given(d=st.integers(1, 6), length=st.integers(0, 8), values=st.lists(WEIGHT_VALUES, min_size=8, max_size=8))
+def test_soft_prefix_weights_of_any_length_or_value(flow_policy, d, length, values):
+    prefix = torch.full((1, d, flow_policy.spec.action.dim), 0.01)
+    weight = torch.tensor(values[:length])
+    good = length == d and all(math.isfinite(v) and 0 <= v <= 1 for v in values[:length])
+    if good:
+        with torch.no_grad():
+            out = flow_policy.predict_action_chunk(_obs(flow_policy), prefix=prefix, prefix_weight=weight)
+        kept = weight == 1
+        torch.testing.assert_close(out[:, :d][:, kept], prefix[:, kept], atol=1e-5, rtol=1e-4)
+        assert torch.isfinite(out).all()
+    else:
+        err = refused(lambda: flow_policy.predict_action_chunk(_obs(flow_policy), prefix=prefix, prefix_weight=weight),
+                      f"prefix_weight {values[:length]} for d={d}")
+        assert "prefix_weight" in str(err)
+
+
+@fuzz(30)
+@given(mask=st.one_of(st.sampled_from(["hard", "soft"]), ANY_VALUE))
+def test_an_async_runner_s_rtc_mask(flow_policy, mask):
+    if mask in ("hard", "soft"):
+        runner = AsyncPolicyRunner(flow_policy, rtc_mask=mask)
+        assert runner.rtc_mask == mask
+        runner.close()
+    else:
+        err = refused(lambda: AsyncPolicyRunner(flow_policy, rtc_mask=mask), f"rtc_mask {mask!r}")
+        assert "rtc_mask" in str(err)
+
+
+@pytest.fixture(scope="module")
+def oracle_policy():
+    torch.manual_seed(0)
+    spec = load_spec(tiny_spec("ours").model_dump(), {"memory": {"name": "oracle_latch", "params": {}}})
+    policy = SoundActPolicy(spec)
+    policy.normalizer.fit({"state": torch.randn(16, 4), "action": 0.01 * torch.randn(16, 3)})
+    return policy.eval()
+
+
+@fuzz(50)
+@given(value=st.one_of(ANY_VALUE, st.tuples(st.floats(allow_nan=True, allow_infinity=True),
+                                            st.floats(allow_nan=True, allow_infinity=True))),
+       key=st.sampled_from(["clock_xy", "clock", ""]))
+def test_an_oracle_runner_s_ground_truth(oracle_policy, value, key):
+    from soundact.runtime import PolicyRunner
+
+    runner = PolicyRunner(oracle_policy, audio_rate=48000)
+    try:
+        xy = [] if isinstance(value, str) else [float(v) for v in value]  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        xy = []
+    if key == "clock_xy" and len(xy) == 2 and all(math.isfinite(v) for v in xy):
+        runner.reset(privileged={key: value})
+        assert runner.privileged == {"clock_xy": value}
+    else:
+        err = refused(lambda: runner.reset(privileged={key: value}), f"privileged {key}={value!r}")
+        assert "clock_xy" in str(err)
 
 
 @pytest.fixture(scope="module")

@@ -75,7 +75,7 @@ class AudioMemory(nn.Module):
         (name,) = self.privileged
         value = (privileged or {}).get(name)
         try:
-            xy = [float(v) for v in value]  # type: ignore[union-attr]
+            xy = [] if isinstance(value, (str, bytes)) else [float(v) for v in value]  # type: ignore[union-attr]
         except (TypeError, ValueError):
             xy = []
         if len(xy) != 2 or not all(math.isfinite(v) for v in xy):
