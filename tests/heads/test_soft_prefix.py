@@ -9,7 +9,7 @@ import torch
 
 from soundact.heads.diffusion_unet import DiffusionUnetHead
 from soundact.heads.flow_unet import FlowUnetHead
-from soundact.heads.unet_head import blend_prefix
+from soundact.heads.unet_head import blend_prefix, per_step_weight
 
 SMALL = {"down_dims": [16, 32], "n_groups": 4, "step_embed_dim": 16}
 HEADS = {
@@ -74,3 +74,14 @@ def test_bad_weights_are_refused(name):
             head.sample(cond, prefix=prefix, prefix_weight=torch.tensor(bad))
     with pytest.raises(ValueError, match="prefix_weight was given without a prefix"):
         head.sample(cond, prefix_weight=torch.ones(3))
+
+
+def test_per_step_weights_compound_to_the_weight_asked_for():
+    w = torch.tensor([1.0, 0.9, 0.5, 0.1, 0.0])
+    for blends in (1, 2, 4, 16):
+        step = per_step_weight(w, blends)
+        x, target = torch.zeros(1, 5, 1), torch.ones(1, 5, 1)
+        for _ in range(blends):  # blending a fixed sample towards a fixed target, once per solver step
+            x = blend_prefix(x, target, step)
+        torch.testing.assert_close(x[0, :, 0], w)
+    assert per_step_weight(None, 4) is None

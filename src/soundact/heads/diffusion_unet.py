@@ -24,7 +24,7 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler
 
 from ..accel.packed_conv import packed_weights
 from .params import DiffusionUnetParams
-from .unet_head import UnetHead, blend_prefix, randn
+from .unet_head import UnetHead, blend_prefix, per_step_weight, randn
 
 _SAMPLERS: dict[str, type] = {
     "ddim": DDIMScheduler,
@@ -128,6 +128,7 @@ class DiffusionUnetHead(UnetHead):
         x = start * sched.init_noise_sigma
         noise = x.clone() if hold is not None else None
         timesteps = list(sched.timesteps)
+        weight = per_step_weight(weight, len(timesteps))
         if reference:
             for i, t in enumerate(timesteps):
                 out = self.unet(x, t, cond).float()

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from ..accel.packed_conv import packed_weights
 from .params import MAX_FLOW_STEPS, FlowUnetParams
-from .unet_head import UnetHead, blend_prefix, randn
+from .unet_head import UnetHead, blend_prefix, per_step_weight, randn
 
 TIME_SCALE = 1000.0
 
@@ -99,6 +99,8 @@ class FlowUnetHead(UnetHead):
             raise ValueError(f"noise must have shape {list(shape)}, got {list(noise.shape)}")
         noise = randn(shape, generator, device) if noise is None else noise.to(device=device, dtype=torch.float32)
         hold, weight = self.check_prefix(prefix, cond.shape[0], device, prefix_weight)
+        final_kept = None if weight is None else (weight == 1).float()
+        weight = per_step_weight(weight, steps)  # x is blended once per step (a midpoint only reads it)
         times, edges = self.solver_times(steps)
         ctx, fp32, packed = self._loop_context(device)
         if reference:
@@ -128,7 +130,7 @@ class FlowUnetHead(UnetHead):
         if self.params.clip_sample:
             x = x.clamp(-1.0, 1.0)
         if hold is not None:  # exactly what was committed where it is kept, clip or not (soft steps: as they are)
-            x = blend_prefix(x, hold, None if weight is None else (weight == 1).float())
+            x = blend_prefix(x, hold, final_kept)
         return x
 
     def extra_repr(self) -> str:

@@ -58,6 +58,16 @@ def blend_prefix(x: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | N
     return x
 
 
+def per_step_weight(weight: torch.Tensor | None, blends: int) -> torch.Tensor | None:
+    """The weight to blend with at each of ``blends`` solver steps so that, compounded, a step is pulled towards
+    the prefix by ``weight`` overall: ``1 - (1 - w) ** (1 / blends)``. (Blending by ``w`` at every step would pull
+    by ``1 - (1 - w) ** blends``: 0.94 for ``w = 0.5`` over four steps, so a soft mask would act as a hard one.)
+    Weights of exactly 1 and 0 stay as they are."""
+    if weight is None:
+        return None
+    return torch.where(weight >= 1, torch.ones_like(weight), 1 - (1 - weight).clamp(min=0) ** (1.0 / blends))
+
+
 class UnetHead(ActionHead):
     """A head whose network is the FiLM UNet; subclasses give ``Params``, ``compute_loss`` and ``sample``."""
 
