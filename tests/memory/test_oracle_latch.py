@@ -85,3 +85,16 @@ def test_the_runner_needs_the_ground_truth_and_refuses_a_bad_one():
     # the runner's features carry it at every step
     frame = runner.audio.latest(policy.memory.frame)[None, :2]
     assert policy.memory.step_features(frame, runner.privileged)[0, N_FEATURES:].tolist() == pytest.approx([0.5, 0.2])
+
+
+def test_the_bearing_cue_tells_the_true_direction_from_where_it_was_heard_and_no_distance():
+    memory = _policy(cue="bearing").memory
+    heard_at = torch.tensor([[0.1, -0.2, 0.3]])
+    state = memory.step(memory.initial_state(1), _features(-20.0, (0.4, 0.2)), heard_at)
+    moved = torch.tensor([[0.2, 0.0, 0.3]])
+    summary = memory.summary(state, moved)
+    assert summary.shape == (1, 6) and summary[0, 0] == 1.0
+    torch.testing.assert_close(summary[0, 1:3], torch.tensor([0.6, 0.8]))  # (0.3, 0.4) / 0.5: a unit vector
+    torch.testing.assert_close(summary[0, 3:5], torch.tensor([-0.1, -0.2]) * 5.0)  # where it was heard, from here
+    farther = memory.step(memory.initial_state(1), _features(-20.0, (0.7, 0.6)), heard_at)  # twice as far
+    torch.testing.assert_close(memory.summary(farther, moved)[0, 1:3], summary[0, 1:3])

@@ -6,6 +6,11 @@ It answers one question of the memory settings: when a policy with a memory fail
 sound came from to blame, or what the policy does with one? A policy that fails with this memory too fails at the
 second. Nothing in it is learned but the projection to the fusion's width.
 
+``cue = "position"`` (the default) tells the source's position relative to the arm: direction and distance,
+more than any pair of microphones can give (they say nothing of depth; docs/simulator.md). ``cue = "bearing"``
+tells only the true direction from where the arm last heard the source, and that place relative to the arm: a
+perfect direction finder, what ``bearing_latch`` estimates from the ILD and the delay.
+
 When the source counts as heard is decided as :mod:`.bearing_latch` decides it, from the band level of the stereo
 frame, so the oracle knows no more than a perfect listener: before the sound starts it knows nothing.
 
@@ -22,8 +27,8 @@ from .base import AudioMemory
 from .features import LEVEL, N_FEATURES
 from .params import OracleLatchParams
 
-# state layout: heard (0/1), the latched source position (x, y), the age (steps since last heard)
-HEARD, SOURCE, AGE = 0, slice(1, 3), 3
+# state layout: heard (0/1), the latched source position (x, y), where the arm last heard it (x, y), the age
+HEARD, SOURCE, ORIGIN, AGE = 0, slice(1, 3), slice(3, 5), 5
 XY = slice(N_FEATURES, N_FEATURES + 2)  # where the features carry the privileged source position
 
 
@@ -31,9 +36,12 @@ class OracleLatchMemory(AudioMemory):
     """Latches the true source position while the source is heard (simulation only; see the module docstring)."""
 
     Params = OracleLatchParams
-    state_dim = 4
-    summary_dim = 4
+    state_dim = 6
     n_features = N_FEATURES + 2
+
+    @property
+    def summary_dim(self) -> int:  # type: ignore[override]
+        return 4 if self.params.cue == "position" else 6  # type: ignore[attr-defined]
     privileged = ("clock_xy",)
 
     def step_features(self, frames: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
@@ -52,12 +60,19 @@ class OracleLatchMemory(AudioMemory):
         active = features[:, LEVEL:LEVEL + 1] * 60.0 - p.threshold_db > 0
         heard = torch.where(active, torch.ones_like(state[:, HEARD:HEARD + 1]), state[:, HEARD:HEARD + 1])
         source = torch.where(active, features[:, XY].to(state.dtype), state[:, SOURCE])
+        origin = torch.where(active, pose[:, :2].to(state.dtype), state[:, ORIGIN])
         age = torch.where(active, torch.zeros_like(heard), state[:, AGE:] + 1.0)
-        return torch.cat([heard, source, age], dim=1)
+        return torch.cat([heard, source, origin, age], dim=1)
 
     def summary(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         p: OracleLatchParams = self.params  # type: ignore[assignment]
         heard = state[:, HEARD:HEARD + 1]
-        offset = (state[:, SOURCE] - pose[:, :2].to(state.dtype)) * heard  # the source, seen from the arm
         age = (state[:, AGE:] / (p.horizon_s * self.control_rate)).clamp(max=1.0)
-        return torch.cat([heard, offset * 5.0, age], dim=1)  # offsets in units of 20 cm
+        here = pose[:, :2].to(state.dtype)
+        if p.cue == "position":
+            offset = (state[:, SOURCE] - here) * heard  # the source, seen from the arm
+            return torch.cat([heard, offset * 5.0, age], dim=1)  # offsets in units of 20 cm
+        # the bearing only: the unit direction from where it was heard, and that place seen from the arm
+        ray = state[:, SOURCE] - state[:, ORIGIN]
+        direction = ray / ray.norm(dim=1, keepdim=True).clamp(min=1e-6) * heard
+        return torch.cat([heard, direction, (state[:, ORIGIN] - here) * heard * 5.0, age], dim=1)

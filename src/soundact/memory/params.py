@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from ..specs import ComponentParams
@@ -53,6 +55,11 @@ class BearingLatchParams(MemoryParams):
 
 
 class OracleLatchParams(MemoryParams):
+    cue: Literal["position", "bearing"] = Field(
+        "position",
+        description="what it tells: the source's true position relative to the arm (direction and distance), or "
+                    "only its true bearing from where it was heard (a perfect direction finder, no distance)",
+    )
     threshold_db: float = Field(-45.0, ge=-120, le=0, description="band level (dBFS) above which a step counts as "
                                                                    "hearing the source (as bearing_latch's)")
     horizon_s: float = Field(10.0, gt=0, le=600, description="the age (seconds since last heard) that reads as 1")
