@@ -193,7 +193,9 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     with autocast_for(precision, device):
         fwd_gflop = _flops(lambda: policy.compute_loss(data))
     floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
-    return median(timed(lambda: step(data), repeats, device=device)), floor, 3 * fwd_gflop
+    # three untimed steps: the first few of a run are slower (the optimizer's state, the allocator, oneDNN's
+    # primitives for each shape), and the trainer's own figure is its steady state
+    return median(timed(lambda: step(data), repeats, warmup=3, device=device)), floor, 3 * fwd_gflop
 
 
 def training_step(policy: SoundActPolicy, spec: PolicySpec, precision: str, device: str | torch.device = "cpu"):
