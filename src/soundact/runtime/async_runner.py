@@ -25,8 +25,9 @@ is given. ``"hard"`` (the default): nothing; the sample is free after the commit
 previous chunk's plan beyond the queue (the steps it predicted but the queue never held), followed with weights
 that fall towards 0 as in the paper's soft mask, ``c (e^c - 1) / (e - 1)`` with ``c`` falling linearly over those
 steps. So the new chunk leaves the old plan gradually instead of at the step after the queue: smoother seams,
-but the old plan then covers most of the steps the new chunk executes, so it reacts later to what it sees
-(measured with a 200 ms delay: smoother seams and less success; docs/results/real-time-chunking.md). The soft
+but the old plan then covers most of the steps the new chunk executes, so it may react later to what it sees
+(measured with a 200 ms delay: smoother seams, success within noise of the hard mask's;
+docs/results/real-time-chunking.md). The soft
 steps are inpainted with those weights at every solver step (soft inpainting, see
 :func:`~soundact.heads.unet_head.blend_prefix`), not steered by the gradient guidance the paper uses: that needs a
 backward pass through the network per step, which would double a CPU's chunk time.
