@@ -98,3 +98,22 @@ def test_the_bearing_cue_tells_the_true_direction_from_where_it_was_heard_and_no
     torch.testing.assert_close(summary[0, 3:5], torch.tensor([-0.1, -0.2]) * 5.0)  # where it was heard, from here
     farther = memory.step(memory.initial_state(1), _features(-20.0, (0.7, 0.6)), heard_at)  # twice as far
     torch.testing.assert_close(memory.summary(farther, moved)[0, 1:3], summary[0, 1:3])
+
+
+def test_evaluation_gives_the_oracle_each_scenario_s_clock(monkeypatch):
+    from soundact.experiments.evaluate import evaluate
+    from soundact.sim.scenarios import scenario_set
+
+    policy = _policy()
+    given: list = []
+    original = PolicyRunner.reset
+
+    def spy(self, privileged=None):
+        given.append(privileged)
+        return original(self, privileged)
+
+    monkeypatch.setattr(PolicyRunner, "reset", spy)
+    report = evaluate(policy, "sound_stops_1s", image_size=32, max_episodes=2, max_episode_steps=6, progress=False)
+    assert len(report.episodes) == 2
+    clocks = [[float(v) for v in sc.clock_xy] for sc in scenario_set("sound_stops_1s")[:2]]
+    assert [g for g in given if g is not None] == [{"clock_xy": xy} for xy in clocks]
