@@ -27,10 +27,9 @@ that fall towards 0 as in the paper's soft mask, ``c (e^c - 1) / (e - 1)`` with 
 steps. So the new chunk leaves the old plan gradually instead of at the step after the queue: smoother seams,
 but the old plan then covers most of the steps the new chunk executes, so it may react later to what it sees
 (measured with a 200 ms delay: smoother seams, success within noise of the hard mask's;
-docs/results/real-time-chunking.md). The soft
-steps are inpainted with those weights at every solver step (soft inpainting, see
-:func:`~soundact.heads.unet_head.blend_prefix`), not steered by the gradient guidance the paper uses: that needs a
-backward pass through the network per step, which would double a CPU's chunk time.
+docs/results/real-time-chunking.md). The soft steps are inpainted with those weights at every solver step (soft
+inpainting, see :func:`~soundact.heads.unet_head.blend_prefix`), not steered by the gradient guidance the paper
+uses: that needs a backward pass through the network per step, which would double a CPU's chunk time.
 
 ``delay_steps`` injects an inference delay measured in control steps: a chunk requested at step ``s`` is taken at
 step ``s + delay_steps`` (waited for there if not ready), never earlier. It is for a simulated loop, which does not
