@@ -193,9 +193,9 @@ def train_throughput(spec: PolicySpec, floors: MachineFloors, precision: str, ba
     with autocast_for(precision, device):
         fwd_gflop = _flops(lambda: policy.compute_loss(data))
     floor = 3 * fwd_gflop / floors.peak_gflops(precision)  # backward ~ twice the forward's arithmetic
-    # three untimed steps: the first few of a run are slower (the optimizer's state, the allocator, oneDNN's
-    # primitives for each shape), and the trainer's own figure is its steady state
-    return median(timed(lambda: step(data), repeats, warmup=3, device=device)), floor, 3 * fwd_gflop
+    # five untimed steps: the first few of a process are slower (the optimizer's state, the allocator, oneDNN's
+    # kernels for each shape and precision), and the trainer's own figure is its steady state
+    return median(timed(lambda: step(data), repeats, warmup=5, device=device)), floor, 3 * fwd_gflop
 
 
 def training_step(policy: SoundActPolicy, spec: PolicySpec, precision: str, device: str | torch.device = "cpu"):
@@ -215,7 +215,7 @@ def training_step(policy: SoundActPolicy, spec: PolicySpec, precision: str, devi
 
 
 def bench_spec(spec: PolicySpec, floors: MachineFloors, *, precision: str, train_batch: int | None,
-               repeats: int = 5, train_repeats: int = 3, head_weights: str = "auto",
+               repeats: int = 5, train_repeats: int = 5, head_weights: str = "auto",
                compiled: bool = False, device: str | torch.device = "cpu") -> SpecTiming:
     """``head_weights="int8"`` labels its rows ``<precision>, int8 head``, ``compiled`` ``<precision>, compiled head``,
     the two together ``<precision>, compiled int8 head``. Both are about the chunk: ask for no training with them,

@@ -390,7 +390,7 @@ def _spec_timings(dev: torch.device, floors: MachineFloors, *, repeats: int, pap
         for precision in precisions_to_run(spec, dev):
             log(f"{spec.name} ({precision}): chunk parts, then training at batch {batch} ...")
             timings.append(bench_spec(spec, floors, precision=precision, train_batch=batch,
-                                      repeats=repeats if not quick else 3, train_repeats=3 if not quick else 2,
+                                      repeats=repeats if not quick else 3, train_repeats=5 if not quick else 3,
                                       device=dev))
         if quick:
             continue
