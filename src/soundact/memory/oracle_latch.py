@@ -38,11 +38,11 @@ class OracleLatchMemory(AudioMemory):
     Params = OracleLatchParams
     state_dim = 6
     n_features = N_FEATURES + 2
+    privileged = ("clock_xy",)
 
     @property
     def summary_dim(self) -> int:  # type: ignore[override]
         return 4 if self.params.cue == "position" else 6  # type: ignore[attr-defined]
-    privileged = ("clock_xy",)
 
     def step_features(self, frames: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
         return self._with_source(super().step_features(frames), privileged)
