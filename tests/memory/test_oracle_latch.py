@@ -117,3 +117,29 @@ def test_evaluation_gives_the_oracle_each_scenario_s_clock(monkeypatch):
     assert len(report.episodes) == 2
     clocks = [[float(v) for v in sc.clock_xy] for sc in scenario_set("sound_stops_1s")[:2]]
     assert [g for g in given if g is not None] == [{"clock_xy": xy} for xy in clocks]
+
+
+def test_the_lateral_cue_is_what_a_perfect_microphone_pair_measures_and_no_more():
+    from soundact.sim import scene
+
+    memory = _policy(cue="lateral").memory
+    heard_at = np.array([0.35, 0.1, 0.25])
+    clock = (0.6, 0.45)
+    state = memory.step(memory.initial_state(1), _features(-20.0, clock), torch.tensor([heard_at], dtype=torch.float32))
+    moved = torch.tensor([[0.5, 0.3, 0.2]])
+    summary = memory.summary(state, moved)
+    assert summary.shape == (1, 5) and summary[0, 0] == 1.0
+    # the simulator's own rig: the difference of the paths to the two microphones over their spacing
+    left, right = heard_at + scene.mic_offsets()
+    source = np.array([clock[0], clock[1], scene.SOUND_HEIGHT])
+    tdoa_cos = (np.linalg.norm(source - right) - np.linalg.norm(source - left)) / scene.MIC_SPACING
+    assert float(summary[0, 1]) == pytest.approx(tdoa_cos, abs=0.02)
+    torch.testing.assert_close(summary[0, 2:4], torch.tensor([-0.15, -0.2]) * 5.0)  # where it was heard, from here
+    # no front/back: the source mirrored through the microphones' plane gives the same cue
+    center_x = heard_at[0] + memory.params.mic_center[0]
+    mirrored = memory.step(memory.initial_state(1), _features(-20.0, (2 * center_x - clock[0], clock[1])),
+                           torch.tensor([heard_at], dtype=torch.float32))
+    assert float(memory.summary(mirrored, moved)[0, 1]) == pytest.approx(float(summary[0, 1]), abs=1e-6)
+    # and it keeps the cosine from where it was heard, not from where the arm is now
+    later = memory.step(state, _features(-80.0, (9.0, 9.0)), moved)
+    assert float(memory.summary(later, moved)[0, 1]) == pytest.approx(float(summary[0, 1]), abs=1e-6)

@@ -9,7 +9,11 @@ second. Nothing in it is learned but the projection to the fusion's width.
 ``cue = "position"`` (the default) tells the source's position relative to the arm: direction and distance,
 more than any pair of microphones can give (they say nothing of depth; docs/simulator.md). ``cue = "bearing"``
 tells only the true direction from where the arm last heard the source, and that place relative to the arm: a
-perfect direction finder, what ``bearing_latch`` estimates from the ILD and the delay.
+direction finder that also knows front from back and up from down. ``cue = "lateral"`` tells only what a perfect
+pair of microphones along the world y axis could measure from where the arm last heard the source: the cosine of
+the angle between that axis and the ray to the source (the time difference of arrival, exactly, in 3-D). It is the
+upper bound of any two-microphone direction finder heard from one place (``bearing_latch`` estimates it from the
+ILD and the delay): a cone around the axis, no distance, no front/back.
 
 When the source counts as heard is decided as :mod:`.bearing_latch` decides it, from the band level of the stereo
 frame, so the oracle knows no more than a perfect listener: before the sound starts it knows nothing.
@@ -27,8 +31,9 @@ from .base import AudioMemory
 from .features import LEVEL, N_FEATURES
 from .params import OracleLatchParams
 
-# state layout: heard (0/1), the latched source position (x, y), where the arm last heard it (x, y), the age
-HEARD, SOURCE, ORIGIN, AGE = 0, slice(1, 3), slice(3, 5), 5
+# state layout: heard (0/1), the latched source position (x, y), where the arm last heard it (x, y), the lateral
+# cosine from there (cue "lateral"), the age
+HEARD, SOURCE, ORIGIN, LATERAL, AGE = 0, slice(1, 3), slice(3, 5), 5, 6
 XY = slice(N_FEATURES, N_FEATURES + 2)  # where the features carry the privileged source position
 
 
@@ -36,13 +41,13 @@ class OracleLatchMemory(AudioMemory):
     """Latches the true source position while the source is heard (simulation only; see the module docstring)."""
 
     Params = OracleLatchParams
-    state_dim = 6
+    state_dim = 7
     n_features = N_FEATURES + 2
     privileged = ("clock_xy",)
 
     @property
     def summary_dim(self) -> int:  # type: ignore[override]
-        return 4 if self.params.cue == "position" else 6  # type: ignore[attr-defined]
+        return {"position": 4, "bearing": 6, "lateral": 5}[self.params.cue]  # type: ignore[attr-defined]
 
     def step_features(self, frames: torch.Tensor, privileged: dict | None = None) -> torch.Tensor:
         return self._with_source(super().step_features(frames), privileged)
@@ -61,8 +66,19 @@ class OracleLatchMemory(AudioMemory):
         heard = torch.where(active, torch.ones_like(state[:, HEARD:HEARD + 1]), state[:, HEARD:HEARD + 1])
         source = torch.where(active, features[:, XY].to(state.dtype), state[:, SOURCE])
         origin = torch.where(active, pose[:, :2].to(state.dtype), state[:, ORIGIN])
+        lateral = torch.where(active, self._lateral_cosine(features[:, XY].to(state.dtype), pose.to(state.dtype)),
+                              state[:, LATERAL:LATERAL + 1])
         age = torch.where(active, torch.zeros_like(heard), state[:, AGE:] + 1.0)
-        return torch.cat([heard, source, origin, age], dim=1)
+        return torch.cat([heard, source, origin, lateral, age], dim=1)
+
+    def _lateral_cosine(self, source_xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """[B, 1]: the cosine of the angle between the microphones' axis (+y, towards the left one) and the ray
+        from their midpoint to the source: c * (time difference of arrival) / spacing in the far field."""
+        p: OracleLatchParams = self.params  # type: ignore[assignment]
+        center = pose[:, :3] + torch.tensor(p.mic_center, dtype=pose.dtype, device=pose.device)
+        source = torch.cat([source_xy, torch.full_like(source_xy[:, :1], p.source_z)], dim=1)
+        ray = source - center
+        return ray[:, 1:2] / ray.norm(dim=1, keepdim=True).clamp(min=1e-6)
 
     def summary(self, state: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         p: OracleLatchParams = self.params  # type: ignore[assignment]
@@ -72,7 +88,10 @@ class OracleLatchMemory(AudioMemory):
         if p.cue == "position":
             offset = (state[:, SOURCE] - here) * heard  # the source, seen from the arm
             return torch.cat([heard, offset * 5.0, age], dim=1)  # offsets in units of 20 cm
+        heard_from = (state[:, ORIGIN] - here) * heard * 5.0  # where it was heard, seen from the arm
+        if p.cue == "lateral":
+            return torch.cat([heard, state[:, LATERAL:LATERAL + 1] * heard, heard_from, age], dim=1)
         # the bearing only: the unit direction from where it was heard, and that place seen from the arm
         ray = state[:, SOURCE] - state[:, ORIGIN]
         direction = ray / ray.norm(dim=1, keepdim=True).clamp(min=1e-6) * heard
-        return torch.cat([heard, direction, (state[:, ORIGIN] - here) * heard * 5.0, age], dim=1)
+        return torch.cat([heard, direction, heard_from, age], dim=1)

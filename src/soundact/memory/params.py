@@ -55,11 +55,20 @@ class BearingLatchParams(MemoryParams):
 
 
 class OracleLatchParams(MemoryParams):
-    cue: Literal["position", "bearing"] = Field(
+    cue: Literal["position", "bearing", "lateral"] = Field(
         "position",
-        description="what it tells: the source's true position relative to the arm (direction and distance), or "
-                    "only its true bearing from where it was heard (a perfect direction finder, no distance)",
+        description="what it tells: the source's true position relative to the arm (direction and distance); "
+                    "only its true horizontal bearing from where it was heard (no distance); or only what a perfect "
+                    "pair of microphones along the world y axis could tell from there: the cosine of the angle "
+                    "between that axis and the ray to the source (a cone, no distance and no front/back)",
     )
+    mic_center: tuple[float, float, float] = Field(
+        (-0.02, 0.0, 0.16),
+        description="for cue 'lateral': the microphones' midpoint relative to the arm's position, m (the "
+                    "simulator's rig: the camera's offset from the tip)",
+    )
+    source_z: float = Field(0.05, ge=-1, le=2, description="for cue 'lateral': the source's height in the world "
+                                                           "frame, m (the simulator's clock emits at 5 cm)")
     threshold_db: float = Field(-45.0, ge=-120, le=0, description="band level (dBFS) above which a step counts as "
                                                                    "hearing the source (as bearing_latch's)")
     horizon_s: float = Field(10.0, gt=0, le=600, description="the age (seconds since last heard) that reads as 1")
