@@ -34,8 +34,8 @@ from soundact.memory.bearing_latch import BearingLatchMemory
 from soundact.memory.params import BearingLatchParams
 from soundact.settings import MEMORY_SETTINGS
 from soundact.sim import RingOffEnv, scene
-from soundact.sim.sounds import FS
 from soundact.sim.scenarios import sample_scenario, scenario_set
+from soundact.sim.sounds import FS
 
 RATE = 16_000  # the shipped memory specs' audio rate
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "memory-doa.md"

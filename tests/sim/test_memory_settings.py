@@ -125,3 +125,66 @@ def test_collect_mixes_memory_episodes_and_the_expert_stays_while_held(tmp_path)
     plain = collect(tmp_path / "plain", 2, image_size=32, seed=0, progress=False)
     assert "memory_mix" not in plain.meta["sim"]
     assert [plain.episode_info(e)["setting"] for e in range(2)] == ["in_distribution"] * 2
+
+
+def _path_after_release(setting, scenario, memory_search):
+    """The tip's (x, y) at each step after the release, the expert's actions, and the outcome."""
+    from soundact.sim.expert import ScriptedExpert
+
+    env = RingOffEnv(setting=setting, image_size=32, render_image=False, compute_audio=False)
+    expert = ScriptedExpert(memory_search=memory_search)
+    env.reset(seed=scenario.seed, options={"scenario": scenario})
+    expert.reset(scenario.seed)
+    path, actions, done, info = [], [], False, {}
+    while not done:
+        action = expert.act(env)
+        actions.append(action)
+        if env.steps > env.hold_steps:
+            path.append(np.array(env.tip[:2], dtype=float))
+        _, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    env.close()
+    return np.array(path), np.array(actions), bool(info["success"])
+
+
+def test_the_across_first_path_keeps_its_depth_until_level_with_the_clock_and_still_succeeds():
+    from soundact.sim.expert import LEVEL_Y, SEARCH_X
+
+    forward = next(sc for sc in scenario_set("sound_stops_1s") if sc.clock_xy[0] > 0.6)
+    path, _, ok = _path_after_release("sound_stops_1s", forward, "across_first")
+    default, _, ok_default = _path_after_release("sound_stops_1s", forward, "privileged")
+    assert ok and ok_default
+    across = np.abs(path[:, 1] - forward.clock_xy[1]) > LEVEL_Y + 0.01
+    assert np.abs(path[across, 0] - SEARCH_X).max() < 0.03  # across at the search depth (plus path noise)...
+    assert path[~across, 0].max() > forward.clock_xy[0] - 0.02  # ...then along x to the clock
+    halfway = np.abs(default[:, 1]) > 0.5 * abs(forward.clock_xy[1])
+    assert default[halfway, 0][0] > SEARCH_X + 0.05  # the default path is diagonal: well forward by halfway across
+    for sc in scenario_set("single_beep"):  # every fixed episode still succeeds, the clock behind the start too
+        assert _path_after_release("single_beep", sc, "across_first")[2], sc.name
+
+
+def test_the_across_first_path_leaves_the_paper_settings_alone_and_sees_the_whole_region_s_depth():
+    from soundact.sim import scene
+    from soundact.sim.expert import SEARCH_X, ScriptedExpert
+    from soundact.sim.scenarios import CLOCK_REGION_X
+
+    sc = scenario_set("in_distribution")[0]
+    a = _path_after_release("in_distribution", sc, "across_first")[1]
+    b = _path_after_release("in_distribution", sc, "privileged")[1]
+    np.testing.assert_array_equal(a, b)
+    for z in (0.21, 0.27):  # the expert's cruise heights
+        assert scene.clock_in_view(np.array([SEARCH_X, 0.4, z]), (CLOCK_REGION_X[0], 0.4), margin_px=8, image_size=224)
+    with pytest.raises(ValueError, match="memory_search must be one of privileged, across_first, got 'blind'"):
+        ScriptedExpert(memory_search="blind")
+
+
+def test_collect_records_the_memory_search_and_refuses_to_mix_two(tmp_path):
+    from soundact.sim.collect import CollectError, collect
+
+    store = collect(tmp_path / "s", 1, image_size=32, seed=0, progress=False, memory_mix=1.0,
+                    memory_search="across_first")
+    assert store.meta["sim"]["memory_search"] == "across_first" and store.episode_info(0)["success"]
+    with pytest.raises(CollectError, match=r"memory_search='across_first', this run asks for 'privileged'"):
+        collect(tmp_path / "s", 2, image_size=32, seed=0, progress=False, memory_mix=1.0)
+    with pytest.raises(CollectError, match="memory_search must be one of"):
+        collect(tmp_path / "t", 1, image_size=32, progress=False, memory_search="nope")

@@ -17,6 +17,7 @@ def _collect(args) -> int:
     store = collect(  # its errors (SimError, DatasetError) are SoundactErrors: one line from main()
         args.out, args.episodes, image_size=args.image_size, seed=args.seed, setting=args.setting,
         env_kwargs=env_kwargs, progress=not args.no_progress, sides=args.sides, memory_mix=args.memory_mix,
+        memory_search=args.memory_search,
     )
     failed = sum(not store.episode_info(i).get("success", True) for i in range(store.num_episodes))
     print(f"{store.path}: {store.num_episodes} episodes, {store.num_steps} steps" + (f", {failed} failed" if failed else ""))
@@ -70,6 +71,10 @@ def add_parser(sub) -> None:
     c.add_argument("--memory-mix", type=float_in(0, 1), default=0.0, metavar="SHARE",
                    help="share of episodes drawn from the memory settings (the clock stops, the arm is held until "
                         "it has been silent 2.5 s); default 0: the paper's data")
+    c.add_argument("--memory-search", choices=["privileged", "across_first"], default="privileged",
+                   help="the expert's path in those episodes: privileged (towards the clock once seen; default) or "
+                        "across_first (across at a fixed depth until level with the clock, then along x: a path a "
+                        "policy that heard only the side can imitate)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_collect)
 

@@ -22,7 +22,7 @@ from ..settings import MEMORY_SETTINGS, SETTINGS
 from . import scene
 from .env import ACTION_NAMES, BLOCK, CONTROL_RATE, STATE_NAMES, RingOffEnv
 from .errors import SimError
-from .expert import ScriptedExpert, run_episode
+from .expert import MEMORY_SEARCHES, ScriptedExpert, run_episode
 from .scenarios import SIDES, sample_scenario
 from .sounds import FS
 
@@ -36,7 +36,7 @@ class CollectError(SimError):
 
 
 def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sides: str = "alternate",
-                 memory_mix: float = 0.0) -> dict:
+                 memory_mix: float = 0.0, memory_search: str = "privileged") -> dict:
     env_kwargs = json.loads(json.dumps(env_kwargs))  # as it will read back from the store (tuples become lists)
     return {
         "control_rate": CONTROL_RATE,
@@ -50,7 +50,8 @@ def dataset_meta(image_size: int, seed: int, setting: str, env_kwargs: dict, sid
         "units": {"state": "m (x, y, z world) and 0/1 press", "action": "m per step (relative translation)", "audio": "full scale = 1"},
         "source": "sim",
         FORMAT_KEY: {"task": "ring-off", "setting": setting, "seed": int(seed), "env": dict(env_kwargs), "expert": "ScriptedExpert",
-                     "sides": sides, **({"memory_mix": float(memory_mix)} if memory_mix else {})},
+                     "sides": sides, **({"memory_mix": float(memory_mix)} if memory_mix else {}),
+                     **({"memory_search": memory_search} if memory_search != "privileged" else {})},
     }
 
 
@@ -69,9 +70,9 @@ def _check_compatible(path: Path, meta: dict, want: dict) -> None:
     have = meta.get(FORMAT_KEY)
     if not isinstance(have, dict):
         raise CollectError(f"{path}: holds a dataset that was not written by 'soundact sim collect'; choose another --out")
-    have = {"sides": "random", "memory_mix": 0.0, **have}  # stores from before these options
-    want = {**want, FORMAT_KEY: {"memory_mix": 0.0, **want[FORMAT_KEY]}}
-    for key in ("setting", "seed", "env", "sides", "memory_mix"):
+    have = {"sides": "random", "memory_mix": 0.0, "memory_search": "privileged", **have}  # before these options
+    want = {**want, FORMAT_KEY: {"memory_mix": 0.0, "memory_search": "privileged", **want[FORMAT_KEY]}}
+    for key in ("setting", "seed", "env", "sides", "memory_mix", "memory_search"):
         if have.get(key) != want[FORMAT_KEY][key]:
             hint = " (`soundact sim collect --sides random` continues a dataset whose sides were drawn at random)" \
                 if key == "sides" else ""
@@ -137,14 +138,18 @@ def collect(
     after_episode: Callable[[int], None] | None = None,
     sides: str = "alternate",
     memory_mix: float = 0.0,
+    memory_search: str = "privileged",
 ):
     """Write (or complete) ``episodes`` expert episodes at ``out``; returns the store. ``memory_mix``: the share of
     episodes drawn from the memory settings instead of ``setting`` (0: none, today's data). ``sides``: ``alternate``
-    (left, right, left, ...: balanced) or ``random`` (each seed draws its side)."""
+    (left, right, left, ...: balanced) or ``random`` (each seed draws its side). ``memory_search``: the expert's
+    path in the memory settings' episodes (:class:`ScriptedExpert`; the default is the privileged one)."""
     _check_collect_args(episodes, seed, setting, sides, memory_mix)
+    if memory_search not in MEMORY_SEARCHES:
+        raise CollectError(f"memory_search must be one of {', '.join(MEMORY_SEARCHES)}, got {memory_search!r}")
     env_kwargs = dict(env_kwargs or {})
     out = Path(out)
-    meta = dataset_meta(image_size, seed, setting, env_kwargs, sides, memory_mix)
+    meta = dataset_meta(image_size, seed, setting, env_kwargs, sides, memory_mix, memory_search)
     # build the env first: bad options fail before anything is written
     env = RingOffEnv(setting=setting, image_size=image_size, **env_kwargs)
     store = _open_or_create(out, meta)
@@ -152,7 +157,7 @@ def collect(
     if start >= episodes:
         env.close()
         return store
-    expert = ScriptedExpert()
+    expert = ScriptedExpert(memory_search=memory_search)
     bar = None
     if progress:
         from tqdm import tqdm

@@ -8,6 +8,16 @@ the sound, mostly sideways, and only commits to the clock's depth once the clock
 speed, a cruise height, a reaction time and an aim point on the tag; per step its velocity carries smooth
 (Ornstein-Uhlenbeck) path noise and, now and then, a short pause. It never looks at the decoy, which it can tell
 apart only because it is privileged; a policy must use the sound.
+
+``memory_search = "across_first"`` changes the path in the memory settings' episodes only (where the arm is held
+while the clock sounds): the expert first goes straight across at the depth ``SEARCH_X`` until it is level with
+the clock, and only then along x to it, whether or not it has seen the clock on the way. A policy with a memory
+knows the side it heard but not the depth (a left-right pair of microphones heard from one place tells neither
+distance nor front from back), and it predicts chunks of actions ahead of what it sees. Imitating the default
+paths, diagonal towards the clock once seen and forwards for most clocks, it drifts forwards before it sees the
+clock and never sees one behind its start. An L-shaped path depends on the depth only once the camera can show
+it. From ``SEARCH_X`` the camera's view spans the clock region's depth. In-distribution episodes keep their
+default paths.
 """
 
 from __future__ import annotations
@@ -15,13 +25,23 @@ from __future__ import annotations
 import numpy as np
 
 from . import scene
+from .scenarios import CLOCK_REGION_X
+
+# the tip's x from which the wrist camera, at the expert's cruise heights, sees a clock at the region's near edge
+# (it sees from about 8 cm behind the tip to 30 cm ahead; a test checks)
+SEARCH_X = CLOCK_REGION_X[0] + 0.08
+LEVEL_Y = 0.02  # "level with the clock" for the across-first path, m
+MEMORY_SEARCHES = ("privileged", "across_first")
 
 
 class ScriptedExpert:
     """``act(env) -> action``; call ``reset(seed)`` per episode (or let the first ``act`` of an episode do it)."""
 
-    def __init__(self, seed: int | None = None, noise: bool = True):
+    def __init__(self, seed: int | None = None, noise: bool = True, memory_search: str = "privileged"):
+        if memory_search not in MEMORY_SEARCHES:
+            raise ValueError(f"memory_search must be one of {', '.join(MEMORY_SEARCHES)}, got {memory_search!r}")
         self.noise = noise
+        self.memory_search = memory_search
         self._rng = np.random.default_rng(seed)
         self._episode = None  # the scenario object of the episode being played
         self._last_step = -1
@@ -89,6 +109,13 @@ class ScriptedExpert:
         v = self.speed * max_step
         err = target - tip[:2]
         dist = float(np.linalg.norm(err))
+        if self.memory_search == "across_first" and getattr(u, "hold_steps", 0) > 0 and abs(err[1]) > LEVEL_Y:
+            # across at the search depth until level with the clock (module docstring), seen or not
+            err = np.array([SEARCH_X - tip[0], err[1]])
+            heading = float(np.linalg.norm(err))
+            a[:2] = min(v, 0.45 * heading + 0.002) * err / max(heading, 1e-9) + 0.08 * v * self._ou
+            a[2] = np.clip(self.cruise_z - tip[2], -0.5 * v, 0.5 * v)
+            return self._out(a, max_step)
         if not self._seen:
             # heard, not seen: head across to the sound; depth is only guessed until the clock is in view
             dy = err[1]
