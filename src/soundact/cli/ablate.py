@@ -1,4 +1,5 @@
-"""``soundact ablate --data DIR``: Table I: train every spec with seeds, evaluate, table, verdicts and plot."""
+"""``soundact ablate --data DIR``: Table I (or, with ``--table II``, the audio-memory table): train every spec with
+seeds, evaluate, table, verdicts and plot."""
 
 from __future__ import annotations
 
@@ -17,18 +18,27 @@ def run(args) -> int:
                          "(only --claims takes pytest arguments, after --)")
     if not args.data:
         raise SoundactError("--data is required (unless --claims)")
+    from ..experiments import table2
     from ..experiments.ablate import TABLE_I, run_matrix, write_table
     from ..experiments.executors import make_executor
     from ..specs import BUILTIN_SPECS
 
+    second = args.table == "II"
+    all_rows = table2.TABLE_II if second else TABLE_I
+    known = sorted({r.spec for r in all_rows})
+    unknown = sorted(set(args.only or ()) - set(known))
+    if unknown:
+        raise SoundactError(f"--only: Table {args.table} has no spec {', '.join(unknown)}; its specs: {', '.join(known)}")
+
     executor = make_executor(args.executor, address=args.ray_address, cpus_per_task=args.cpus_per_task,
                              gpus_per_task=args.gpus_per_task)
-    rows = [r for r in TABLE_I if not args.only or r.spec in args.only]
+    rows = [r for r in all_rows if not args.only or r.spec in args.only]
     table = run_matrix(args.data, args.out, specs_dir=args.specs or BUILTIN_SPECS, profile=args.profile,
                        seeds=tuple(range(args.seeds)), rows=rows, device=args.device, max_steps=args.max_steps,
                        max_episodes=args.episodes, fresh_episodes=args.fresh_episodes,
                        progress=not args.no_progress and args.executor == "local", executor=executor)
-    paths = write_table(table, Path(args.out))
+    paths = write_table(table, Path(args.out), **(
+        {"title": table2.TITLE, "claims": table2.MEMORY_CLAIMS, "claims_title": table2.CLAIMS_TITLE} if second else {}))
     print(paths["md"].read_text())
     print(paths["verdicts_md"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
@@ -62,6 +72,10 @@ def run_claims(extra: list[str]) -> int:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("ablate", help="run the ablation matrix of Table I (resumable), or its claims as tests")
+    p.add_argument("--table", choices=("I", "II"), default="I",
+                   help="I: the paper's Table I (default); II: beyond the paper, the audio memories against no "
+                        "memory and the oracles, in distribution and in the memory settings (train on a "
+                        "--memory-mix dataset; docs/memory.md)")
     p.add_argument("--data", help="episode dataset to train on (required, except with --claims)")
     p.add_argument("--out", default="runs/ablation", help="folder for runs, table and plot")
     p.add_argument("--specs", help="folder of the Table I spec files (default: the built-in ones)")
@@ -71,8 +85,8 @@ def add_parser(sub) -> None:
     p.add_argument("--max-steps", type=COUNT, help="cap optimizer steps per run")
     p.add_argument("--episodes", type=COUNT, help="cap the fixed evaluation episodes per setting (the paper: 10)")
     p.add_argument("--fresh-episodes", type=int_in(0), default=40, metavar="N",
-                   help="in distribution, N more episodes per seed drawn like the training ones, with seeds "
-                        "the dataset never used (0: only the fixed ten)")
+                   help="in distribution (and in the memory settings), N more episodes per seed drawn like the "
+                        "training ones, with seeds the dataset never used (0: only the fixed ten)")
     p.add_argument("--device")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--executor", choices=("local", "ray"), default="local",

@@ -59,26 +59,41 @@ TABLE_I = [
     Row(E, "Stereo Audio-Visual (Ours)", "ours", "random_init", (0.80, 0.10, 0.43, 0.06)),
 ]
 
-FRESH_SETTING = "in_distribution"  # the only setting drawn like the training data, so the only one to widen
+FRESH_SETTING = "in_distribution"  # the paper's only setting drawn like the training data, so its only one to widen
 FRESH_FIRST_SEED = 100_000  # below the fixed sets' 1 000 000+, above any dataset of ordinary size
 FRESH_SEED_STRIDE = 10_000  # training seed k draws from FRESH_FIRST_SEED + k * stride on
+
+
+def widened(setting: str) -> bool:
+    """Whether a setting's fixed ten get fresh episodes besides: in distribution, and the memory settings (drawn
+    like the memory-mix training episodes; beyond the paper)."""
+    from ..settings import MEMORY_SETTINGS
+
+    return setting == FRESH_SETTING or setting in MEMORY_SETTINGS
+
+
+def run_folder_name(spec_name: str, seed: int) -> str:
+    """A task's run folder: a spec in a subfolder of the specs (``memory/ours+gru``) gets a flat name."""
+    return f"{spec_name.replace('/', '-')}-seed{seed}"
 
 
 def _fmt(mean: float, std: float) -> str:
     return f"{mean:.2f} ± {'–' if math.isnan(std) else f'{std:.2f}'}"
 
 
-def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = frozenset()) -> list:
-    """``n`` in-distribution episodes (alternating left, right) for training seed ``training_seed``'s policy,
-    with scenario seeds outside ``exclude`` (the dataset's)."""
-    from ..sim.scenarios import sample_training_scenario
+def fresh_scenarios(n: int, training_seed: int, exclude: set[int] | frozenset = frozenset(),
+                    setting: str = FRESH_SETTING) -> list:
+    """``n`` episodes of ``setting`` (alternating left, right) drawn like its training episodes, for training seed
+    ``training_seed``'s policy, with scenario seeds outside ``exclude`` (the dataset's)."""
+    from ..sim.scenarios import sample_scenario, sample_training_scenario
 
     out: list = []
     s = FRESH_FIRST_SEED + training_seed * FRESH_SEED_STRIDE
     while len(out) < n:
         if s not in exclude:
             side = ("left", "right")[len(out) % 2]
-            out.append(replace(sample_training_scenario(s, side=side), name=f"{FRESH_SETTING}-fresh/{len(out):02d}-{side}"))
+            sc = sample_training_scenario(s, side=side) if setting == FRESH_SETTING else sample_scenario(setting, s, side=side)
+            out.append(replace(sc, name=f"{setting}-fresh/{len(out):02d}-{side}"))
         s += 1
     return out
 
@@ -124,10 +139,10 @@ def matrix_tasks(
             jobs = []
             for setting in sorted(settings):
                 jobs.append(EvalJob(setting, f"eval-{setting}.json", tuple(scenario_set(setting)[:max_episodes]), False))
-                if setting == FRESH_SETTING and fresh_episodes:
+                if widened(setting) and fresh_episodes:
                     jobs.append(EvalJob(setting, f"eval-{setting}-fresh.json",
-                                        tuple(fresh_scenarios(fresh_episodes, seed, exclude)), True))
-            tasks.append(MatrixTask(spec_name, seed, spec, str(data), str(out / "runs" / f"{spec_name}-seed{seed}"),
+                                        tuple(fresh_scenarios(fresh_episodes, seed, exclude, setting)), True))
+            tasks.append(MatrixTask(spec_name, seed, spec, str(data), str(out / "runs" / run_folder_name(spec_name, seed)),
                                     tuple(jobs), device, max_steps, eval_kwargs, progress))
     return tasks
 
@@ -227,8 +242,10 @@ def _training_seeds(data) -> set[int]:
     return seeds
 
 
-def write_table(table: list[dict], out: str | Path, title: str = "Table I on the simulator") -> dict[str, Path]:
-    """``table.md``, ``table.csv``, ``table.png`` and the verdicts (``verdicts.md``, ``verdicts.csv``) in ``out``."""
+def write_table(table: list[dict], out: str | Path, title: str = "Table I on the simulator",
+                claims: list | None = None, claims_title: str = "The paper's orderings, checked") -> dict[str, Path]:
+    """``table.md``, ``table.csv``, ``table.png`` and the verdicts of ``claims`` (default: the paper's orderings;
+    ``verdicts.md``, ``verdicts.csv``) in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "table.csv", "md": out / "table.md", "png": out / "table.png"}
@@ -247,8 +264,9 @@ def write_table(table: list[dict], out: str | Path, title: str = "Table I on the
         "steps per run. The paper's figures (3 seeds, 10 episodes each) beside ours.",
     ]
     if fresh:
-        lines.append(f"In distribution: the fixed episodes plus {fresh} fresh ones per seed (drawn like the training "
-                     "ones, seeds the dataset never used); `sr_fixed_mean` in the CSV is the fixed ones alone.")
+        lines.append(f"In distribution (and in the memory settings): the fixed episodes plus {fresh} fresh ones per "
+                     "seed (drawn like the training ones, seeds the dataset never used); `sr_fixed_mean` in the CSV "
+                     "is the fixed ones alone.")
     group = None
     for row in table:
         if row["group"] != group:
@@ -263,7 +281,7 @@ def write_table(table: list[dict], out: str | Path, title: str = "Table I on the
             f"{row['paper_psr']} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     _plot(table, paths["png"])
-    v = write_verdicts(verdicts(cells(table)), out)
+    v = write_verdicts(verdicts(cells(table), claims), out, claims_title)
     paths["verdicts_md"], paths["verdicts_csv"] = v["md"], v["csv"]
     return paths
 

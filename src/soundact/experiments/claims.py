@@ -99,7 +99,7 @@ def verdicts(cells: Mapping[tuple[str, str], Counts], claims: list[Claim] | None
     return [verdict(c, cells) for c in (claims or CLAIMS)]
 
 
-def write_verdicts(rows: list[dict], out: str | Path) -> dict[str, Path]:
+def write_verdicts(rows: list[dict], out: str | Path, title: str = "The paper's orderings, checked") -> dict[str, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": out / "verdicts.csv", "md": out / "verdicts.md"}
@@ -107,7 +107,7 @@ def write_verdicts(rows: list[dict], out: str | Path) -> dict[str, Path]:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = ["# The paper's orderings, checked", "",
+    lines = [f"# {title}", "",
              "Each side: rate (successes/episodes pooled over seeds; 95 % Wilson interval). Holds: the intervals are",
              "apart in the paper's direction; reversed: apart the other way; within noise: they overlap.", "",
              "| claim | ordering | left | right | verdict |", "|---|---|---|---|---|"]
