@@ -37,8 +37,11 @@ def run(args) -> int:
                        seeds=tuple(range(args.seeds)), rows=rows, device=args.device, max_steps=args.max_steps,
                        max_episodes=args.episodes, fresh_episodes=args.fresh_episodes,
                        progress=not args.no_progress and args.executor == "local", executor=executor)
-    paths = write_table(table, Path(args.out), **(
-        {"title": table2.TITLE, "claims": table2.MEMORY_CLAIMS, "claims_title": table2.CLAIMS_TITLE} if second else {}))
+    if second:
+        paths = write_table(table, Path(args.out), title=table2.TITLE, claims=table2.MEMORY_CLAIMS,
+                            claims_title=table2.CLAIMS_TITLE)
+    else:
+        paths = write_table(table, Path(args.out))
     print(paths["md"].read_text())
     print(paths["verdicts_md"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
