@@ -1,5 +1,6 @@
 # Beyond the paper: ours plus the bearing_latch audio memory (soundact.memory), which carries what was heard across
-# chunks, for the memory settings where the clock stops before it can be seen (docs/memory.md).
+# chunks, for the memory settings where the clock stops before it can be seen (docs/memory.md). Its memory token is
+# dropped from 30 % of the training windows, so the policy acts on what it sees once the clock is in view.
 name: ours+bearing_latch
 description: Stereo audio-visual (ours) with the bearing_latch audio memory
 width: 768
@@ -13,7 +14,7 @@ vision_encoder:
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 memory:
   name: bearing_latch
-  params: {}
+  params: {token_dropout: 0.3}  # measured: 61/100 pooled over the memory settings against 33/100 without (docs/memory.md)
 fusion:
   name: paper_attention
   params: {depth: 1, heads: 8}
