@@ -66,8 +66,9 @@ class ScriptedExpert:
         self._fresh = True  # style drawn and not yet used
 
     def act(self, env) -> np.ndarray:
-        """One function on purpose: the expert's phases (wait for the beep, head to the sound, approach
-        the seen clock, come down and press) read top to bottom as one script, each returning its action."""
+        """One function on purpose: the expert's phases (wait for the beep, the across-first leg, head to the
+        sound, approach the seen clock, come down and press) read top to bottom as one script, each returning its
+        action."""
         u = env.unwrapped
         if u.scenario is not self._episode or u.steps < self._last_step:
             # a new episode: keep a style drawn by reset() just before, else draw one
