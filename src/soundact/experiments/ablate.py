@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..settings import MEMORY_SETTINGS
 from ..specs import BUILTIN_SPECS, load_spec
 from .claims import Counts, verdicts, write_verdicts
 from .stats import sample_std, wilson
@@ -67,8 +68,6 @@ FRESH_SEED_STRIDE = 10_000  # training seed k draws from FRESH_FIRST_SEED + k * 
 def widened(setting: str) -> bool:
     """Whether a setting's fixed ten get fresh episodes besides: in distribution, and the memory settings (drawn
     like the memory-mix training episodes; beyond the paper)."""
-    from ..settings import MEMORY_SETTINGS
-
     return setting == FRESH_SETTING or setting in MEMORY_SETTINGS
 
 

@@ -23,9 +23,10 @@ METHODS = (
     ("Oracle: the true position (privileged)", ORACLE),
 )
 TABLE_II_SETTINGS = ("in_distribution", *MEMORY_SETTINGS)
-TABLE_II = [Row(f"{setting}", label, spec, setting, None) for setting in TABLE_II_SETTINGS for label, spec in METHODS]
+TABLE_II = [Row(setting, label, spec, setting, None) for setting in TABLE_II_SETTINGS for label, spec in METHODS]
 
-# the targets and the orderings a memory should show, checked as Table I's are (intervals apart)
+# the targets docs/memory.md sets and the orderings a memory should show, checked as Table I's are (intervals
+# apart)
 MEMORY_CLAIMS = [
     Claim("(m) 1", "bearing_latch, sound stops after 1 s: SR >= 0.8", "sr", "sound_stops_1s", LATCH, ">=", 0.8),
     Claim("(m) 2", "bearing_latch, single beep: SR >= 0.7", "sr", "single_beep", LATCH, ">=", 0.7),

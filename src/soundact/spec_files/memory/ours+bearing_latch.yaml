@@ -14,7 +14,7 @@ vision_encoder:
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 memory:
   name: bearing_latch
-  params: {token_dropout: 0.3}  # measured: 61/100 pooled over the memory settings against 33/100 without (docs/memory.md)
+  params: {token_dropout: 0.3}  # without it the policy steers by the memory past a clock it can see (docs/memory.md)
 fusion:
   name: paper_attention
   params: {depth: 1, heads: 8}
