@@ -2,9 +2,11 @@
 
 For each spec (``ours@cpu``, ``ours+bearing_latch@cpu``, ``ours+gru@cpu``; random weights, a fitted normaliser)
 this times, in interleaved rounds on one thread pool: the chunk (``predict_chunk``: the encoders, the memory's
-token, the fusion and the head) and the memory's per-step update (one 64 ms frame's features and one state step,
-run at every ``select_action``). A chunk serves 8 steps, so the cost per chunk is the chunk plus 8 updates. The
-table (medians, and the ratio to ``ours@cpu``) is printed and written to docs/results/memory-latency.md with the CPU.
+token, the fusion and the head) and the memory's steps for the 8 control steps a chunk serves (each: a 64 ms
+frame's features and one state update), two ways in turn: one at a time at every observation (the runner before
+2026-12-25) and queued, then run together when the state is read (the runner now). The cost per chunk is the chunk
+plus its 8 steps. The table (medians, and the ratios to ``ours@cpu``) is printed and written to
+docs/results/memory-latency.md with the CPU.
 
     python bench/memory_latency.py [--rounds 5] [--chunks 20]
 """
@@ -44,15 +46,45 @@ def observation(rng: np.random.Generator, size: int) -> dict:
             "audio": (0.05 * rng.standard_normal((2, 2400))).astype(np.float32)}
 
 
+STEPS = 8  # control steps a chunk serves (the cpu profile's n_action_steps)
+
+
+def step_by_step(r: PolicyRunner, check) -> float:
+    """Seconds for STEPS memory steps run at every observation: the newest frame resampled, its features, one step."""
+    memory = r.memory
+    assert memory is not None
+    state = r.memory_state
+    t0 = time.perf_counter()
+    for _ in range(STEPS):
+        r.audio.append(check.audio)
+        frame = r.audio.latest(memory.frame)[None, :2]
+        pose = torch.from_numpy(check.state[None, :3])
+        state = memory.step(state, memory.step_features(frame), pose)
+    return time.perf_counter() - t0
+
+
+def queued_steps(r: PolicyRunner, check) -> float:
+    """Seconds for STEPS memory steps queued and then run together, as the runner does (the state read once)."""
+    r.memory_state  # nothing left queued from before
+    t0 = time.perf_counter()
+    for _ in range(STEPS):
+        r._make_room_for(check.audio.shape[1])
+        r.audio.append(check.audio)
+        r._queue_memory_step(check.state)
+    r.memory_state
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--chunks", type=int, default=20, help="chunks (and 8 updates each) timed per spec and round")
+    ap.add_argument("--chunks", type=int, default=20, help="chunks (and their 8 memory steps) timed per spec and round")
     a = ap.parse_args()
     runners = {name: runner_for(path) for name, path in SPECS.items()}
     rng = np.random.default_rng(0)
     chunk: dict[str, list[float]] = {n: [] for n in runners}
-    update: dict[str, list[float]] = {n: [] for n in runners}
+    stepwise: dict[str, list[float]] = {n: [] for n in runners}
+    queued: dict[str, list[float]] = {n: [] for n in runners}
     for r in runners.values():  # warm-up: fill the histories and the buffers, one chunk each
         for _ in range(3):
             r._push(observation(rng, r.obs_spec.image_size), None)
@@ -67,28 +99,28 @@ def main() -> None:
                     chunk[name].append(time.perf_counter() - t0)
                     if r.memory is not None:
                         check = r.check_observation(obs)
-                        r.audio.append(check.audio)
-                        for _ in range(8):
-                            t0 = time.perf_counter()
-                            r._update_memory(check.state)
-                            update[name].append(time.perf_counter() - t0)
+                        stepwise[name].append(step_by_step(r, check))
+                        queued[name].append(queued_steps(r, check))
     base = statistics.median(chunk["ours@cpu"])
     lines = [
         "# Audio memory: run-time cost against ours@cpu",
         "",
         f"`python bench/memory_latency.py --rounds {a.rounds} --chunks {a.chunks}`, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads; CPU: {cpu_label()}. Medians over the "
-        "rounds, the specs taken in turn. A chunk serves 8 control steps, so a memory's cost per chunk is its "
-        "chunk plus 8 per-step updates.",
+        f"{torch.get_num_threads()} threads; CPU: {cpu_label()}. Medians over the rounds, the specs (and the two "
+        f"ways of running the memory) taken in turn. A chunk serves {STEPS} control steps, so a memory's cost per "
+        f"chunk is its chunk plus what its {STEPS} steps cost: one at a time at every observation (how the runner "
+        "ran it before 2026-12-25), or queued and run together when the chunk is requested (the runner now).",
         "",
-        "| spec | chunk (ms) | memory update per step (ms) | per chunk incl. 8 updates (ms) | vs ours@cpu |",
-        "|---|---|---|---|---|",
+        f"| spec | chunk (ms) | {STEPS} steps one by one (ms) | {STEPS} steps queued (ms) | per chunk, one by one "
+        "| per chunk, queued |",
+        "|---|---|---|---|---|---|",
     ]
     for name in runners:
         c = statistics.median(chunk[name])
-        u = statistics.median(update[name]) if update[name] else 0.0
-        total = c + 8 * u
-        lines.append(f"| {name} | {c * 1e3:.2f} | {u * 1e3:.3f} | {total * 1e3:.2f} | {total / base:.3f}x |")
+        one = statistics.median(stepwise[name]) if stepwise[name] else 0.0
+        many = statistics.median(queued[name]) if queued[name] else 0.0
+        lines.append(f"| {name} | {c * 1e3:.2f} | {one * 1e3:.2f} | {many * 1e3:.2f} | "
+                     f"{(c + one) / base:.3f}x | {(c + many) / base:.3f}x |")
         print(lines[-1], flush=True)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text("\n".join(lines) + "\n")

@@ -66,7 +66,11 @@ def test_scan_equals_stepping(name):
     for k in range(30):
         new = memory.step(state, feats[:, k], poses[:, k])
         state = torch.where(mask[:, k, None], new, state)
-    torch.testing.assert_close(memory.scan(feats, poses, mask), state)
+    close = {"rtol": 2e-5, "atol": 1e-5}  # the latch's closed form sums in another order than stepping (fp32)
+    torch.testing.assert_close(memory.scan(feats, poses, mask), state, **close)
+    # from a given state: the first 17 steps, then the rest from there (a runner scans each chunk's steps)
+    half = memory.scan(feats[:, :17], poses[:, :17], mask[:, :17])
+    torch.testing.assert_close(memory.scan(feats[:, 17:], poses[:, 17:], mask[:, 17:], state=half), state, **close)
     one = memory.initial_state(1)
     for k in range(12, 30):
         one = memory.step(one, feats[:1, k], poses[:1, k])
@@ -135,6 +139,33 @@ def test_the_runner_carries_the_state_across_chunks_and_resets_it(tmp_path):
         finally:
             if isinstance(runner, AsyncPolicyRunner):
                 runner.close()
+
+
+@pytest.mark.parametrize("read_every", [1, 8, None])
+def test_the_runner_s_queued_steps_equal_stepping_at_every_step(read_every):
+    """The runner queues the memory's steps and runs them when its state is read (one resampling, one batch of
+    features, one scan): the state must be what stepping at every observation gives, read at every step, once a
+    chunk, or never for 6 s (longer than the 3 s buffer: the runner must run the queue before the audio is gone)."""
+    from soundact.runtime import PolicyRunner
+
+    policy = fitted(memory_spec("bearing_latch"))
+    memory = policy.memory
+    runner = PolicyRunner(policy, audio_rate=RATE_IN)
+    sound = np.concatenate([stereo_tone(0.7, 0.6, 0.15), stereo_tone(0.3, 0.1, 0.5, seed=3),
+                            stereo_tone(5.0, 0.0, 0.0, seed=1)], axis=1)
+    expected = memory.initial_state(1)
+    rng = np.random.default_rng(0)
+    for k in range(sound.shape[1] // BLOCK):
+        state = np.array([0.42, 0.01 * k, 0.25, 0.0], np.float32) + rng.normal(0, 0.002, 4).astype(np.float32)
+        runner._push({"image": np.zeros((40, 40, 3), np.uint8), "state": state,
+                      "audio": sound[:, k * BLOCK:(k + 1) * BLOCK]}, None)
+        frame = runner.audio.latest(memory.frame)[None, :2]  # what the runner did at every step before it queued
+        expected = memory.step(expected, memory.step_features(frame), torch.from_numpy(state[None, :3]))
+        if read_every and k % read_every == 0:
+            torch.testing.assert_close(runner.memory_state, expected)
+    assert len(runner._memory_pending) < sound.shape[1] // BLOCK  # a 6 s queue would have lost its audio
+    torch.testing.assert_close(runner.memory_state, expected)
+    assert float(expected[0, 0]) > 0 and not runner._memory_pending
 
 
 def test_a_new_episode_without_reset_is_refused_and_changes_nothing():

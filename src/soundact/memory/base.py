@@ -7,9 +7,9 @@ position (the state's first three values), and it adds ``n_tokens`` tokens (moda
 Its state is one tensor ``[B, state_dim]``, so a runner can carry it, copy it into a background chunk's snapshot and
 reset it per episode without knowing what it holds. Two ways through it, which must agree (a test checks):
 - :meth:`step` once per control step (the runner, on a robot or in the simulator);
-- :meth:`scan` over a window's history of steps (training: each window carries its last ``history_steps`` steps of
-  features, from the episode's start where it is shorter; gradients flow through the whole unroll, i.e.
-  back-propagation through ``history_steps`` steps).
+- :meth:`scan` over many steps at once: in training, each window's last ``history_steps`` steps of features (from
+  the episode's start where it is shorter; gradients flow through the whole unroll, i.e. back-propagation through
+  ``history_steps`` steps); in a runner, the steps since the state was last read.
 Built as ``cls(params, width=..., sample_rate=..., state_dim=..., audio_channels=..., control_rate=...,
 audio_seconds=...)``.
 """
@@ -94,10 +94,14 @@ class AudioMemory(nn.Module):
     def step(self, state: torch.Tensor, features: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:  # pragma: no cover
         raise NotImplementedError
 
-    def scan(self, features: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """The state after ``features`` [B, H, F] and ``poses`` [B, H, 3]; steps where ``mask`` [B, H] is False
-        (before the episode's start) leave it unchanged."""
-        state = self.initial_state(features.shape[0], features.device)
+    def scan(self, features: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor,
+             state: torch.Tensor | None = None) -> torch.Tensor:
+        """The state after ``features`` [B, H, F] and ``poses`` [B, H, 3], from ``state`` (the initial one if
+        None); steps where ``mask`` [B, H] is False (before the episode's start) leave it unchanged. One step at a
+        time here; a memory whose update has a closed form over many steps may override it (it must agree with
+        :meth:`step`: a test checks every built-in)."""
+        if state is None:
+            state = self.initial_state(features.shape[0], features.device)
         for k in range(features.shape[1]):
             new = self.step(state, features[:, k], poses[:, k])
             state = torch.where(mask[:, k, None], new, state)

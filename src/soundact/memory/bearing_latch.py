@@ -53,6 +53,33 @@ class BearingLatchMemory(AudioMemory):
         age = torch.where(active, torch.zeros_like(weight), state[:, AGE:] + 1.0)
         return torch.cat([updated, age], dim=1)
 
+    def scan(self, features: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor,
+             state: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`step` over ``H`` steps in closed form: the update is linear, so a heard step's contribution is its
+        fresh sums times the decay once per heard step after it. About 30 tensor operations for any ``H`` instead
+        of 10 per step (training unrolls 200 steps per window; a runner, a chunk's steps)."""
+        p: BearingLatchParams = self.params  # type: ignore[assignment]
+        if state is None:
+            state = self.initial_state(features.shape[0], features.device)
+        above_db = features[..., LEVEL] * 60.0 - p.threshold_db  # [B, H]
+        active = (above_db > 0) & mask
+        weight = torch.pow(10.0, above_db.clamp(max=MAX_WEIGHT_DB) / 10.0) * features[..., PEAK].clamp(min=0.05)
+        weight = torch.where(active, weight, torch.zeros_like(weight))
+        decay = math.pow(0.5, 1.0 / (p.half_life_s * self.control_rate))
+        heard = active.to(state.dtype)
+        n_heard = heard.sum(1, keepdim=True)  # [B, 1]
+        heard_after = n_heard - heard.cumsum(1)  # heard steps strictly after each step
+        cues = features[..., [ILD, LAG, PEAK, LEVEL]].to(state.dtype)
+        fresh = torch.cat([torch.ones_like(cues[..., :1]), cues, poses[..., :3].to(state.dtype)], dim=-1)
+        fresh = fresh * (weight.to(state.dtype) * torch.pow(decay, heard_after))[..., None]
+        sums = torch.cat([state[:, :1], state[:, CUES], state[:, ORIGIN]], dim=1)
+        sums = sums * torch.pow(decay, n_heard) + fresh.sum(1)
+        # the age: the steps taken since the last heard one (or since the state's, plus its age, if none was heard)
+        heard_from_here = n_heard - heard.cumsum(1) + heard  # heard steps at or after each step
+        since = (mask & (heard_from_here == 0)).to(state.dtype).sum(1, keepdim=True)
+        age = since + torch.where(n_heard > 0, torch.zeros_like(since), state[:, AGE:])
+        return torch.cat([sums, age], dim=1)
+
     def estimate(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(heard [B, 1] in {0, 1}, the weighted mean cues [B, 4] (ILD, delay, coherence, level), the weighted mean
         position the arm heard them from [B, 3]); zeros where nothing was heard."""

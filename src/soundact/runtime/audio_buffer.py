@@ -72,11 +72,13 @@ class StereoRingBuffer:
             )
         self._buf = np.zeros((self.channels, self.capacity), dtype=np.float32)
         self._filled = 0
+        self.written = 0  # samples appended since the last reset: where a step's audio ends, for reading it later
         self._tail_resampler: torch.nn.Module | None = None
 
     def reset(self) -> None:
         self._buf[:] = 0.0
         self._filled = 0
+        self.written = 0
 
     def check_block(self, block, sample_rate) -> np.ndarray:
         """Validate a block and return it as float32 ``[channels, n]`` in [-1, 1]; nothing is stored.
@@ -137,6 +139,7 @@ class StereoRingBuffer:
             self._buf[:, :-n] = self._buf[:, n:]
             self._buf[:, -n:] = x
         self._filled = min(self.capacity, self._filled + n)
+        self.written += n
 
     def push(self, block, sample_rate: int) -> None:
         """Append a block ``[channels, n]`` recorded at ``sample_rate`` (checked first; a refused block changes nothing)."""
@@ -158,9 +161,31 @@ class StereoRingBuffer:
     def latest(self, samples: int) -> torch.Tensor:
         """The last ``samples`` at the output rate, ``[channels, samples]``: only a short tail is resampled (with
         the resampler's context before it), so this is cheap enough to run at every control step."""
+        return self.frames_ending_at([self.written], samples)[0]
+
+    def tail_input_samples(self, samples: int) -> int:
+        """How many input samples :meth:`frames_ending_at` reads for a frame of ``samples`` output samples."""
         ratio = self.input_rate / self.output_rate
-        need = min(self.capacity, int(np.ceil(samples * ratio)) + 2 * RESAMPLE_CONTEXT)
-        x = torch.from_numpy(self._buf[:, -need:].copy())
+        return min(self.capacity, int(np.ceil(samples * ratio)) + 2 * RESAMPLE_CONTEXT)
+
+    def readable(self, end: int, samples: int) -> bool:
+        """Whether the frame of ``samples`` output samples ending at ``end`` (a value of :attr:`written`) is still
+        in the buffer."""
+        return 0 <= self.written - end <= self.capacity - self.tail_input_samples(samples)
+
+    def frames_ending_at(self, ends: list[int], samples: int) -> torch.Tensor:
+        """``[len(ends), channels, samples]`` at the output rate: for each end (a value :attr:`written` had), the
+        ``samples`` before it, each resampled from its own tail as :meth:`latest` would have done at that moment,
+        all in one call (a runner reads the frames of a chunk's steps at once)."""
+        need = self.tail_input_samples(samples)
+        starts = []
+        for end in ends:
+            if not self.readable(end, samples):
+                raise AudioInputError(
+                    f"audio ending at sample {end} is no longer in the {self.seconds} s buffer ({self.written} written)"
+                )
+            starts.append(self.capacity - (self.written - end) - need)
+        x = torch.from_numpy(np.stack([self._buf[:, s:s + need] for s in starts]))
         if self.input_rate != self.output_rate:
             if self._tail_resampler is None:  # its sinc kernel made once, not at every step
                 self._tail_resampler = torchaudio.transforms.Resample(self.input_rate, self.output_rate)

@@ -137,7 +137,8 @@ class PolicyRunner:
         self._stall_wait = 0.0
         self._discarded = 0
         # the memory starts each episode empty: what it heard in the last one must not steer this one
-        self.memory_state = self.memory.initial_state(1, self.device) if self.memory is not None else None
+        self._memory_state = self.memory.initial_state(1, self.device) if self.memory is not None else None
+        self._memory_pending: list[tuple[int, np.ndarray]] = []  # steps it has not heard yet: (audio end, pose)
 
     def _check_privileged(self, privileged: dict | None) -> dict | None:
         needs = getattr(self.memory, "privileged", ())
@@ -205,6 +206,8 @@ class PolicyRunner:
 
     def _commit(self, o: _Observation) -> None:
         if o.audio is not None:
+            if self.memory is not None:
+                self._make_room_for(o.audio.shape[1])
             self.audio.append(o.audio)
         if not self._states:  # fill the history with the first observation, as the training windows do
             for _ in range(self.obs_spec.n_obs_steps - 1):
@@ -214,22 +217,50 @@ class PolicyRunner:
         self._images.append(o.image)
         self.steps += 1
         if self.memory is not None:
-            self._update_memory(o.state)
+            self._queue_memory_step(o.state)
 
-    @torch.no_grad()
-    def _update_memory(self, state: np.ndarray) -> None:
-        """One step of the memory: the newest frame's features and the arm's position, every control step (so
-        the memory hears every step, not only those a chunk is predicted at)."""
+    # -- the audio memory --------------------------------------------------------------------------------
+    # The memory hears every control step, not only those a chunk is predicted at. Its steps are queued (where the
+    # step's audio ends in the ring buffer, and the arm's position) and run together when the state is next read
+    # (a chunk's request): one resampling, one batch of features and one scan per chunk instead of one of each per
+    # step, the same numbers as step by step (a test checks) at a fraction of the per-step overhead.
+    @property
+    def memory_state(self) -> torch.Tensor | None:
+        """The memory's state after every step taken so far (``None`` for a policy without a memory)."""
+        self._flush_memory()
+        return self._memory_state
+
+    def _queue_memory_step(self, state: np.ndarray) -> None:
         memory = self.memory
-        assert memory is not None and self.memory_state is not None  # called only for a policy with a memory
+        assert memory is not None  # called only for a policy with a memory
         if memory.privileged and self.privileged is None:
             raise RunnerConfigError(
                 f"this policy's {type(memory).__name__} reads privileged ground truth ({', '.join(memory.privileged)}) "
                 "that only a simulation has: call reset(privileged={...}) before each episode (`soundact eval` "
                 "does); a robot cannot run it")
-        frame = self.audio.latest(memory.frame)[None, :2].to(self.device)
-        pose = torch.from_numpy(state[None, :3]).to(self.device)
-        self.memory_state = memory.step(self.memory_state, memory.step_features(frame, self.privileged), pose)
+        self._memory_pending.append((self.audio.written, state[:3].copy()))
+
+    def _make_room_for(self, samples: int) -> None:
+        """Run the queued steps before a block of ``samples`` pushes the oldest one's audio out of the buffer."""
+        if self._memory_pending:
+            end = self._memory_pending[0][0]
+            assert self.memory is not None
+            if (self.audio.written + samples) - end > self.audio.capacity - self.audio.tail_input_samples(self.memory.frame):
+                self._flush_memory()
+
+    @torch.no_grad()
+    def _flush_memory(self) -> None:
+        if not self._memory_pending:
+            return
+        memory = self.memory
+        assert memory is not None and self._memory_state is not None
+        ends = [end for end, _ in self._memory_pending]
+        poses = torch.from_numpy(np.stack([pose for _, pose in self._memory_pending]))[None].to(self.device)
+        frames = self.audio.frames_ending_at(ends, memory.frame)[:, :2].to(self.device)  # [steps, 2, frame]
+        features = memory.step_features(frames, self.privileged)[None]  # [1, steps, F]
+        mask = torch.ones(features.shape[:2], dtype=torch.bool, device=self.device)
+        self._memory_state = memory.scan(features, poses, mask, state=self._memory_state)
+        self._memory_pending.clear()
 
     def _push(self, obs: dict, audio_rate: int | None) -> None:
         self._commit(self.check_observation(obs, audio_rate))
