@@ -65,13 +65,13 @@ def step_by_step(r: PolicyRunner, check) -> float:
 
 def queued_steps(r: PolicyRunner, check) -> float:
     """Seconds for STEPS memory steps queued and then run together, as the runner does (the state read once)."""
-    r.memory_state  # nothing left queued from before
+    r._flush_memory()  # nothing left queued from before
     t0 = time.perf_counter()
     for _ in range(STEPS):
         r._make_room_for(check.audio.shape[1])
         r.audio.append(check.audio)
         r._queue_memory_step(check.state)
-    r.memory_state
+    r._flush_memory()
     return time.perf_counter() - t0
 
 
