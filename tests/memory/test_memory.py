@@ -54,12 +54,15 @@ def test_memory_none_is_the_policy_without_a_memory():
     assert torch.equal(out_a, out_b)  # the same process: bit for bit
 
 
-@pytest.mark.parametrize("name", ["bearing_latch", "gru"])
-def test_scan_equals_stepping(name):
+@pytest.mark.parametrize("name, params", [("bearing_latch", {}), ("gru", {}), ("oracle_latch", {}),
+                                          ("oracle_latch", {"cue": "lateral"})])
+def test_scan_equals_stepping(name, params):
+    """Every built-in's scan (a closed form for the latches) is its step taken H times, from any state."""
     torch.manual_seed(0)
-    memory = fitted(memory_spec(name)).memory
-    feats, poses = torch.randn(3, 30, 4), torch.randn(3, 30, 3)
+    memory = fitted(memory_spec(name, **params)).memory
+    feats, poses = torch.randn(3, 30, memory.n_features), torch.randn(3, 30, 3)
     feats[:, :, 0] = torch.where(torch.rand(3, 30) < 0.5, -0.3, -1.5)  # some steps loud, some silent
+    feats[2, 20:, 0] = -1.5  # and one that falls silent for the last ten: the age must count them
     mask = torch.ones(3, 30, dtype=torch.bool)
     mask[0, :12] = False  # left-padded: the episode started 12 steps into this history
     state = memory.initial_state(3)
@@ -68,9 +71,12 @@ def test_scan_equals_stepping(name):
         state = torch.where(mask[:, k, None], new, state)
     close = {"rtol": 2e-5, "atol": 1e-5}  # the latch's closed form sums in another order than stepping (fp32)
     torch.testing.assert_close(memory.scan(feats, poses, mask), state, **close)
-    # from a given state: the first 17 steps, then the rest from there (a runner scans each chunk's steps)
-    half = memory.scan(feats[:, :17], poses[:, :17], mask[:, :17])
-    torch.testing.assert_close(memory.scan(feats[:, 17:], poses[:, 17:], mask[:, 17:], state=half), state, **close)
+    # from a given state: the first k steps, then the rest from there (a runner scans each chunk's steps); at
+    # k = 20 the third row hears nothing after the split, so its state is only aged
+    for k in (17, 20):
+        first = memory.scan(feats[:, :k], poses[:, :k], mask[:, :k])
+        rest = memory.scan(feats[:, k:], poses[:, k:], mask[:, k:], state=first)
+        torch.testing.assert_close(rest, state, **close)
     one = memory.initial_state(1)
     for k in range(12, 30):
         one = memory.step(one, feats[:1, k], poses[:1, k])

@@ -71,6 +71,26 @@ class OracleLatchMemory(AudioMemory):
         age = torch.where(active, torch.zeros_like(heard), state[:, AGE:] + 1.0)
         return torch.cat([heard, source, origin, lateral, age], dim=1)
 
+    def scan(self, features: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor,
+             state: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`step` over ``H`` steps in closed form: the state is that of the last heard step, or the given
+        one aged by the steps taken if none was heard."""
+        if state is None:
+            state = self.initial_state(features.shape[0], features.device)
+        p: OracleLatchParams = self.params  # type: ignore[assignment]
+        active = (features[..., LEVEL] * 60.0 - p.threshold_db > 0) & mask  # [B, H]
+        steps = torch.arange(features.shape[1], device=features.device).expand_as(active)
+        last = torch.where(active, steps, torch.full_like(steps, -1)).max(dim=1).values  # [B], -1: none heard
+        at = last.clamp(min=0)
+        rows = torch.arange(features.shape[0], device=features.device)
+        heard_now = (last >= 0)[:, None]
+        latched = self.step(state, features[rows, at], poses[rows, at])  # the state the last heard step leaves
+        taken = mask.to(state.dtype).sum(1, keepdim=True)
+        since = (mask & (steps > last[:, None])).to(state.dtype).sum(1, keepdim=True)
+        kept = torch.cat([state[:, :AGE], state[:, AGE:] + taken], dim=1)
+        latched = torch.cat([latched[:, :AGE], since], dim=1)
+        return torch.where(heard_now, latched, kept)
+
     def _lateral_cosine(self, source_xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """[B, 1]: the cosine of the angle between the microphones' axis (+y, towards the left one) and the ray
         from their midpoint to the source: c * (time difference of arrival) / spacing in the far field."""
