@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from soundact.benchmark.floors import cpu_label
+from soundact.memory.base import AudioMemory
 from soundact.policy import SoundActPolicy
 from soundact.runtime import PolicyRunner
 from soundact.specs import load_spec
@@ -75,6 +76,33 @@ def queued_steps(r: PolicyRunner, check) -> float:
     return time.perf_counter() - t0
 
 
+def training_scan_table(runners: dict[str, PolicyRunner], rounds: int) -> list[str]:
+    """Training unrolls each window's memory over its history: the latch's closed-form scan against the same
+    update taken step by step (the base class's scan), on a batch of 32 windows of 200 steps, in turn."""
+    lines = ["", "Training's unroll over each window's history (32 windows x 200 steps of features; medians of "
+             f"{rounds * 10} calls each, taken in turn; the two agree to fp32 rounding, a test checks):", "",
+             "| spec | step by step (ms) | closed form (ms) | speed-up |", "|---|---|---|---|"]
+    gen = torch.Generator().manual_seed(0)
+    for name, r in runners.items():
+        memory = r.memory
+        if memory is None or type(memory).scan is AudioMemory.scan:
+            continue
+        feats = torch.randn(32, 200, memory.n_features, generator=gen)
+        feats[..., 0] = torch.where(torch.rand(32, 200, generator=gen) < 0.3, -0.3, -1.5)
+        poses, mask = torch.randn(32, 200, 3, generator=gen), torch.ones(32, 200, dtype=torch.bool)
+        times: dict[str, list[float]] = {"step": [], "closed": []}
+        with torch.inference_mode():
+            for _ in range(rounds * 10):
+                for way, scan in (("step", AudioMemory.scan), ("closed", type(memory).scan)):
+                    t0 = time.perf_counter()
+                    scan(memory, feats, poses, mask)
+                    times[way].append(time.perf_counter() - t0)
+        one, closed = statistics.median(times["step"]), statistics.median(times["closed"])
+        lines.append(f"| {name} | {one * 1e3:.2f} | {closed * 1e3:.2f} | {one / closed:.1f}x |")
+        print(lines[-1], flush=True)
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5)
@@ -122,6 +150,7 @@ def main() -> None:
         lines.append(f"| {name} | {c * 1e3:.2f} | {one * 1e3:.2f} | {many * 1e3:.2f} | "
                      f"{(c + one) / base:.3f}x | {(c + many) / base:.3f}x |")
         print(lines[-1], flush=True)
+    lines += training_scan_table(runners, a.rounds)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT}")
