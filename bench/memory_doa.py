@@ -33,7 +33,8 @@ from soundact.benchmark.floors import cpu_label
 from soundact.memory.bearing_latch import BearingLatchMemory
 from soundact.memory.params import BearingLatchParams
 from soundact.settings import MEMORY_SETTINGS
-from soundact.sim import RingOffEnv, scene
+from soundact.sim import scene
+from soundact.sim.env import record_held_start
 from soundact.sim.scenarios import sample_scenario, scenario_set
 from soundact.sim.sounds import FS
 
@@ -43,19 +44,9 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "memory-doa.md"
 
 def held_start(setting: str, scenario) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
     """The episode's stereo audio up to the release at the policy's rate, each step's end in it, and the tip."""
-    env = RingOffEnv(setting=setting, image_size=32, render_image=False)
-    try:
-        obs, _ = env.reset(seed=scenario.seed, options={"scenario": scenario})
-        blocks = [obs["audio"]]
-        while len(blocks) <= env.hold_steps:
-            obs, *_ = env.step(np.zeros(3))
-            blocks.append(obs["audio"])
-        tip = np.asarray(env.tip, dtype=float)
-    finally:
-        env.close()
-    ends = np.cumsum([b.shape[1] for b in blocks]) * RATE // FS
-    audio = torchaudio.functional.resample(torch.from_numpy(np.concatenate(blocks, axis=1)).float(), FS, RATE)
-    return audio, torch.from_numpy(ends), tip
+    audio, ends, tip = record_held_start(setting, scenario)
+    audio_t = torchaudio.functional.resample(torch.from_numpy(audio).float(), FS, RATE)
+    return audio_t, torch.from_numpy(ends * RATE // FS), tip
 
 
 def true_cosine(tip: np.ndarray, clock_xy) -> float:

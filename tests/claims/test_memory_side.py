@@ -15,7 +15,6 @@ Threshold: 9 of 10, one miss allowed per setting for a draw of the room's tail.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 import torchaudio
@@ -23,25 +22,13 @@ import torchaudio
 from soundact.memory.bearing_latch import BearingLatchMemory
 from soundact.memory.features import LEVEL
 from soundact.memory.params import BearingLatchParams
-from soundact.sim import RingOffEnv
+from soundact.sim.env import record_held_start
 from soundact.sim.scenarios import scenario_set
 
 pytestmark = pytest.mark.claims
 
 RATE = 16_000
 MIN_CORRECT = 9
-
-
-def held_episode_audio(setting, scenario):
-    """The stereo audio of one episode up to the release (48 kHz), and each step's end sample in it."""
-    env = RingOffEnv(setting=setting, image_size=32, render_image=False)
-    obs, _ = env.reset(seed=scenario.seed, options={"scenario": scenario})
-    blocks = [obs["audio"]]
-    while len(blocks) <= env.hold_steps:
-        obs, *_ = env.step(np.zeros(3))
-        blocks.append(obs["audio"])
-    ends = np.cumsum([b.shape[1] for b in blocks])
-    return np.concatenate(blocks, axis=1), ends, env
 
 
 @pytest.fixture(scope="module")
@@ -54,12 +41,12 @@ def latch():
 def test_the_latch_tells_the_side_at_release_and_the_window_is_silent(latch, setting):
     correct_ild = correct_lag = 0
     for scenario in scenario_set(setting):
-        audio48, ends48, env = held_episode_audio(setting, scenario)
+        audio48, ends48, tip = record_held_start(setting, scenario)
         audio = torchaudio.functional.resample(torch.from_numpy(audio48).float(), 48_000, RATE)
         ends = torch.from_numpy(ends48 // 3)
         features = latch.episode_features(audio, ends)
         steps = features.shape[0]
-        poses = torch.tensor(env.tip, dtype=torch.float32).expand(steps, 3)[None]
+        poses = torch.tensor(tip, dtype=torch.float32).expand(steps, 3)[None]
         state = latch.scan(features[None], poses, torch.ones(1, steps, dtype=torch.bool))
         heard, cues, _ = latch.estimate(state)
         assert heard.item() == 1.0, f"{setting} seed {scenario.seed}: the alarm was never heard"

@@ -369,3 +369,20 @@ class RingOffEnv(gym.Env):
             "held": bool(held),  # this step's action was ignored: the arm is held (memory settings)
         }
 
+
+
+def record_held_start(setting: str, scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the microphones hear while a memory setting holds the arm still: the stereo audio up to the release
+    ``[2, n]`` at the simulator's rate, each step's end sample in it ``[steps]``, and the tip's position (it does not
+    move). Probes of the memory (a claims test, ``bench/memory_doa.py``) read the latch from this without a policy."""
+    env = RingOffEnv(setting=setting, image_size=32, render_image=False)
+    try:
+        obs, _ = env.reset(seed=scenario.seed, options={"scenario": scenario})
+        blocks = [obs["audio"]]
+        while len(blocks) <= env.hold_steps:
+            obs, *_ = env.step(np.zeros(3))
+            blocks.append(obs["audio"])
+        tip = np.asarray(env.tip, dtype=float)
+    finally:
+        env.close()
+    return np.concatenate(blocks, axis=1), np.cumsum([b.shape[1] for b in blocks]), tip
