@@ -18,6 +18,7 @@ import csv
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,7 @@ TABLE_I = [
     Row(E, "Stereo Audio-Visual (Ours)", "ours", "random_init", (0.80, 0.10, 0.43, 0.06)),
 ]
 
+DEFAULT_SEEDS = (0, 1, 2)  # the paper's three training seeds
 FRESH_SETTING = "in_distribution"  # the paper's only setting drawn like the training data, so its only one to widen
 FRESH_FIRST_SEED = 100_000  # below the fixed sets' 1 000 000+, above any dataset of ordinary size
 FRESH_SEED_STRIDE = 10_000  # training seed k draws from FRESH_FIRST_SEED + k * stride on
@@ -103,7 +105,7 @@ def matrix_tasks(
     *,
     specs_dir: str | Path = BUILTIN_SPECS,
     profile: str | Path | None = None,
-    seeds: tuple[int, ...] = (0, 1, 2),
+    seeds: tuple[int, ...] = DEFAULT_SEEDS,
     rows: list[Row] | None = None,
     device: str | None = None,
     max_steps: int | None = None,
@@ -146,35 +148,17 @@ def matrix_tasks(
     return tasks
 
 
-def run_matrix(
-    data: str | Path,
-    out: str | Path,
-    *,
-    specs_dir: str | Path = BUILTIN_SPECS,
-    profile: str | Path | None = None,
-    seeds: tuple[int, ...] = (0, 1, 2),
-    rows: list[Row] | None = None,
-    device: str | None = None,
-    max_steps: int | None = None,
-    max_episodes: int | None = None,
-    max_episode_steps: int | None = None,
-    fresh_episodes: int = 40,
-    overlay: str | Path | dict | None = None,
-    progress: bool = True,
-    executor=None,
-) -> list[dict]:
-    """Train and evaluate what ``rows`` need; one dict per row (see :func:`write_table`).
-
-    ``fresh_episodes`` in-distribution episodes per seed besides the ten fixed ones (0: none); ``max_episodes``
-    caps the fixed ones. ``overlay`` is a further profile (a name, path or dict; tests: ``tiny``).
-    ``executor`` runs the (spec, seed) tasks (:mod:`.executors`; default: one after another in this process).
+def run_matrix(data: str | Path, out: str | Path, *, executor=None, **options: Any) -> list[dict]:
+    """Train and evaluate what ``rows`` need; one dict per row (see :func:`write_table`). ``options`` are
+    :func:`matrix_tasks`' (rows, seeds, profile, ``fresh_episodes`` in-distribution episodes per seed besides the ten
+    fixed ones (0: none), ``max_episodes`` capping the fixed ones, ``overlay`` a further profile: a name, path or
+    dict; tests: ``tiny``). ``executor`` runs the (spec, seed) tasks (:mod:`.executors`; default: one after another
+    in this process).
     """
     from .executors import LocalExecutor
 
-    rows = rows or TABLE_I
-    tasks = matrix_tasks(data, out, specs_dir=specs_dir, profile=profile, seeds=seeds, rows=rows, device=device,
-                         max_steps=max_steps, max_episodes=max_episodes, max_episode_steps=max_episode_steps,
-                         fresh_episodes=fresh_episodes, overlay=overlay, progress=progress)
+    tasks = matrix_tasks(data, out, **options)
+    rows, seeds = options.get("rows") or TABLE_I, options.get("seeds", DEFAULT_SEEDS)
     results = (executor or LocalExecutor()).map(tasks)
     outcomes: dict[tuple[str, str, int], list[tuple[bool, bool, str, bool]]] = {}
     steps: dict[str, set[int]] = {}

@@ -30,21 +30,16 @@ import numpy as np
 
 from .drift import StampedStream, fractional_read, readable
 from .errors import RigError
+from .streams import FedSource, StampedSource
 
 log = logging.getLogger(__name__)
 
 
-class AudioSource(Protocol):
+class AudioSource(StampedSource, Protocol):
     """What the loop reads: stereo blocks stamped with host time."""
 
     rate: int
     channels: int
-
-    def start(self) -> None: ...
-
-    def poll(self) -> list[tuple[float, np.ndarray]]: ...
-
-    def close(self) -> None: ...
 
 
 # -- backends ----------------------------------------------------------------------------------------------------
@@ -327,28 +322,17 @@ class TwoDeviceCapture:
                 s.stream.close()
 
 
-class FedAudio:
+class FedAudio(FedSource):
     """An audio source fed by the caller (the simulator rig, tests): ``push(t_first, block)``."""
 
     channels = 2
 
     def __init__(self, rate: int, name: str = "fed audio"):
+        super().__init__()
         self.rate, self.name = int(rate), name
-        self._pending: list[tuple[float, np.ndarray]] = []
-        self.closed = False
 
     def push(self, t_first: float, block: np.ndarray) -> None:
-        self._pending.append((float(t_first), np.asarray(block, np.float32)))
-
-    def start(self) -> None:
-        pass
-
-    def poll(self) -> list[tuple[float, np.ndarray]]:
-        out, self._pending = self._pending, []
-        return out
-
-    def close(self) -> None:
-        self.closed = True
+        self._feed(t_first, np.asarray(block, np.float32))
 
 
 def open_audio(cfg, backend=None, clock: Callable[[], float] = time.monotonic, where: str = "rig"):

@@ -19,19 +19,16 @@ from typing import Any, Protocol
 import numpy as np
 
 from .errors import CameraError, RigError
+from .streams import FedSource, StampedSource
 
 log = logging.getLogger(__name__)
 
 
-class Camera(Protocol):
+class Camera(StampedSource, Protocol):
+    """What the loop reads: RGB frames stamped with their host time of arrival."""
+
     name: str
     timeout_s: float
-
-    def start(self) -> None: ...
-
-    def poll(self) -> list[tuple[float, np.ndarray]]: ...
-
-    def close(self) -> None: ...
 
 
 class _ThreadedCamera:
@@ -165,30 +162,19 @@ class RealSenseCamera(_ThreadedCamera):
             self._pipe.stop()
 
 
-class FakeCamera:
+class FakeCamera(FedSource):
     """Frames pushed by the caller. ``fail_after=N`` drops every frame after the N-th (a camera that stops)."""
 
     def __init__(self, name: str = "fake camera", timeout_s: float = 0.5, fail_after: int | None = None):
+        super().__init__()
         self.name, self.timeout_s, self.fail_after = name, float(timeout_s), fail_after
-        self._pending: list[tuple[float, np.ndarray]] = []
         self.delivered = 0
-        self.closed = False
 
     def push(self, t: float, image: np.ndarray) -> None:
         if self.fail_after is not None and self.delivered >= self.fail_after:
             return
         self.delivered += 1
-        self._pending.append((float(t), np.asarray(image)))
-
-    def start(self) -> None:
-        pass
-
-    def poll(self) -> list[tuple[float, np.ndarray]]:
-        out, self._pending = self._pending, []
-        return out
-
-    def close(self) -> None:
-        self.closed = True
+        self._feed(t, np.asarray(image))
 
 
 def open_camera(cfg, clock: Callable[[], float] = time.monotonic, where: str = "rig"):

@@ -16,12 +16,44 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Protocol
 
 import numpy as np
 
 from .arm import ArmState
 from .drift import StampedStream
 from .errors import AudioDeviceError, CameraTimeoutError, NotReady
+
+
+class StampedSource(Protocol):
+    """What every live source offers the loop (a camera, a stereo capture): items stamped with host time."""
+
+    def start(self) -> None: ...
+
+    def poll(self) -> list[tuple[float, np.ndarray]]: ...
+
+    def close(self) -> None: ...
+
+
+class FedSource:
+    """A source the caller feeds (the simulator rig, tests): what was pushed since the last :meth:`poll`."""
+
+    def __init__(self) -> None:
+        self._pending: list[tuple[float, np.ndarray]] = []
+        self.closed = False
+
+    def _feed(self, t: float, item: np.ndarray) -> None:
+        self._pending.append((float(t), item))
+
+    def start(self) -> None:
+        pass
+
+    def poll(self) -> list[tuple[float, np.ndarray]]:
+        out, self._pending = self._pending, []
+        return out
+
+    def close(self) -> None:
+        self.closed = True
 
 _EPS = 1e-9
 

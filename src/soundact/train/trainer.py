@@ -432,27 +432,14 @@ class Trainer:
                            self.last_val)
 
 
-def train(
-    spec: PolicySpec,
-    data: str | Path,
-    run_dir: str | Path,
-    *,
-    device: str | None = None,
-    max_steps: int | None = None,
-    num_workers: int = 0,
-    progress: bool = True,
-    log_every: int = 10,
-    overwrite: bool = False,
-    tensorboard: bool | None = None,
-) -> TrainResult:
+def train(spec: PolicySpec, data: str | Path, run_dir: str | Path, **options: Any) -> TrainResult:
     """Train ``spec`` on the dataset at ``data``; checkpoints and logs go to ``run_dir`` (resumed if present).
-
-    ``overwrite`` starts afresh over whatever run ``run_dir`` holds; without it a run of another spec, or a
-    trained model without its training state, is refused (:class:`~soundact.errors.TrainingError`).
-    ``tensorboard``: None logs to ``run_dir/tensorboard`` when TensorBoard is installed, False never, True
-    requires it. ``max_steps`` caps the optimizer steps (default: the spec's epochs)."""
-    return Trainer(spec, data, run_dir, device=device, max_steps=max_steps, num_workers=num_workers,
-                   progress=progress, log_every=log_every, overwrite=overwrite, tensorboard=tensorboard).run()
+    ``options`` are :class:`Trainer`'s: ``overwrite`` starts afresh over whatever run ``run_dir`` holds; without it
+    a run of another spec, or a trained model without its training state, is refused
+    (:class:`~soundact.errors.TrainingError`). ``tensorboard``: None logs to ``run_dir/tensorboard`` when
+    TensorBoard is installed, False never, True requires it. ``max_steps`` caps the optimizer steps (default: the
+    spec's epochs)."""
+    return Trainer(spec, data, run_dir, **options).run()
 
 
 def _fits_in_memory(store: EpisodeStore, limit_bytes: float = 4 * 2**30) -> bool:
