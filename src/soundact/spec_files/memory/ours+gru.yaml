@@ -13,7 +13,7 @@ vision_encoder:
   params: {architecture: vit_base_patch16_clip_224, weights: null}
 memory:
   name: gru
-  params: {}
+  params: {token_dropout: 0.3}  # as bearing_latch's: the policy must act on what it sees once the clock is in view
 fusion:
   name: paper_attention
   params: {depth: 1, heads: 8}
