@@ -118,24 +118,23 @@ def main() -> None:
             r._push(observation(rng, r.obs_spec.image_size), None)
         r.predict_chunk()
     with torch.inference_mode():
-        for _ in range(a.rounds):
-            for name, r in runners.items():
-                for _ in range(a.chunks):
-                    obs = observation(rng, r.obs_spec.image_size)
-                    t0 = time.perf_counter()
-                    r.predict_chunk()
-                    chunk[name].append(time.perf_counter() - t0)
-                    if r.memory is not None:
-                        check = r.check_observation(obs)
-                        stepwise[name].append(step_by_step(r, check))
-                        queued[name].append(queued_steps(r, check))
+        for _ in range(a.rounds * a.chunks):
+            for name, r in runners.items():  # chunk by chunk in turn: the machine's drift hits every spec alike
+                obs = observation(rng, r.obs_spec.image_size)
+                t0 = time.perf_counter()
+                r.predict_chunk()
+                chunk[name].append(time.perf_counter() - t0)
+                if r.memory is not None:
+                    check = r.check_observation(obs)
+                    stepwise[name].append(step_by_step(r, check))
+                    queued[name].append(queued_steps(r, check))
     base = statistics.median(chunk["ours@cpu"])
     lines = [
         "# Audio memory: run-time cost against ours@cpu",
         "",
         f"`python bench/memory_latency.py --rounds {a.rounds} --chunks {a.chunks}`, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads; CPU: {cpu_label()}. Medians over the rounds, the specs (and the two "
-        f"ways of running the memory) taken in turn. A chunk serves {STEPS} control steps, so a memory's cost per "
+        f"{torch.get_num_threads()} threads; CPU: {cpu_label()}. Medians of {a.rounds * a.chunks} chunks each, the "
+        f"specs (and the two ways of running the memory) taken in turn, chunk by chunk. A chunk serves {STEPS} control steps, so a memory's cost per "
         f"chunk is its chunk plus what its {STEPS} steps cost: one at a time at every observation (how the runner "
         "ran it before 2026-12-25), or queued and run together when the chunk is requested (the runner now).",
         "",
