@@ -147,31 +147,62 @@ def test_the_runner_carries_the_state_across_chunks_and_resets_it(tmp_path):
                 runner.close()
 
 
+QUEUED = [("bearing_latch", {}, None), ("gru", {}, None),
+          ("oracle_latch", {"cue": "lateral"}, {"clock_xy": (0.55, 0.3)})]
+
+
+@pytest.mark.parametrize("name, params, privileged", QUEUED)
 @pytest.mark.parametrize("read_every", [1, 8, None])
-def test_the_runner_s_queued_steps_equal_stepping_at_every_step(read_every):
+def test_the_runner_s_queued_steps_equal_stepping_at_every_step(name, params, privileged, read_every):
     """The runner queues the memory's steps and runs them when its state is read (one resampling, one batch of
     features, one scan): the state must be what stepping at every observation gives, read at every step, once a
-    chunk, or never for 6 s (longer than the 3 s buffer: the runner must run the queue before the audio is gone)."""
+    chunk, or never for 6 s (longer than the 3 s buffer: the runner must run the queue before the audio is gone).
+    The reference resamples each step's own tail of the raw stream, as the runner did before it queued."""
+    import torchaudio
+
     from soundact.runtime import PolicyRunner
 
-    policy = fitted(memory_spec("bearing_latch"))
+    policy = fitted(memory_spec(name, **params))
     memory = policy.memory
     runner = PolicyRunner(policy, audio_rate=RATE_IN)
+    runner.reset(privileged=privileged)
     sound = np.concatenate([stereo_tone(0.7, 0.6, 0.15), stereo_tone(0.3, 0.1, 0.5, seed=3),
                             stereo_tone(5.0, 0.0, 0.0, seed=1)], axis=1)
+    stream = np.zeros((2, 0), np.float32)
+    need = runner.audio.tail_input_samples(memory.frame)
     expected = memory.initial_state(1)
+    resample = torchaudio.transforms.Resample(RATE_IN, RATE)  # the runner's resampler, on a tail cut here
+    close = {"rtol": 2e-5, "atol": 1e-5}  # batched against one at a time: the last bits of fp32 sums
     rng = np.random.default_rng(0)
     for k in range(sound.shape[1] // BLOCK):
         state = np.array([0.42, 0.01 * k, 0.25, 0.0], np.float32) + rng.normal(0, 0.002, 4).astype(np.float32)
-        runner._push({"image": np.zeros((40, 40, 3), np.uint8), "state": state,
-                      "audio": sound[:, k * BLOCK:(k + 1) * BLOCK]}, None)
-        frame = runner.audio.latest(memory.frame)[None, :2]  # what the runner did at every step before it queued
-        expected = memory.step(expected, memory.step_features(frame), torch.from_numpy(state[None, :3]))
+        block = sound[:, k * BLOCK:(k + 1) * BLOCK]
+        runner._push({"image": np.zeros((40, 40, 3), np.uint8), "state": state, "audio": block}, None)
+        stream = np.concatenate([stream, block], axis=1)
+        tail = np.pad(stream, ((0, 0), (max(0, need - stream.shape[1]), 0)))[:, -need:]
+        frame = resample(torch.from_numpy(tail))[None, :2, -memory.frame:]
+        features = memory.step_features(frame, privileged)
+        expected = memory.step(expected, features, torch.from_numpy(state[None, :3]))
         if read_every and k % read_every == 0:
-            torch.testing.assert_close(runner.memory_state, expected)
+            torch.testing.assert_close(runner.memory_state, expected, **close)
     assert len(runner._memory_pending) < sound.shape[1] // BLOCK  # a 6 s queue would have lost its audio
-    torch.testing.assert_close(runner.memory_state, expected)
-    assert float(expected[0, 0]) > 0 and not runner._memory_pending
+    torch.testing.assert_close(runner.memory_state, expected, **close)
+    assert not runner._memory_pending
+
+
+def test_reset_drops_the_queued_steps():
+    from soundact.runtime import PolicyRunner
+
+    policy = fitted(memory_spec("bearing_latch"))
+    runner = PolicyRunner(policy, audio_rate=RATE_IN)
+    state = np.array([0.42, 0.0, 0.25, 0.0], np.float32)
+    for _ in range(5):
+        runner._push({"image": np.zeros((40, 40, 3), np.uint8), "state": state, "audio": stereo_tone(0.05, 0.6, 0.1)},
+                     None)
+    assert len(runner._memory_pending) == 5
+    runner.reset()  # without reading the state first: the last episode's steps must not reach the new one
+    assert not runner._memory_pending and runner.audio.written == 0
+    assert torch.equal(runner.memory_state, policy.memory.initial_state(1))
 
 
 def test_a_new_episode_without_reset_is_refused_and_changes_nothing():

@@ -113,3 +113,27 @@ def test_runtime_errors_share_the_library_root():
 
     for cls in (AudioInputError, ObservationError, UnsafeActionError):
         assert issubclass(cls, SoundactError) and issubclass(cls, ValueError)
+
+
+def test_frames_ending_at_reads_the_samples_before_each_end_until_they_leave_the_buffer():
+    """A ramp whose values are the sample indices: each frame must be exactly the samples before its end, for
+    every end still in the buffer, and an end whose frame has left the buffer is refused (not read as zeros)."""
+    buf = StereoRingBuffer(2, 1000, 1.0, 1000)  # no resampling: the values come back as they went in
+    ramp = np.tile(np.arange(2500, dtype=np.float32) / 2500, (2, 1))
+    ends = []
+    for k in range(25):
+        buf.append(ramp[:, k * 100:(k + 1) * 100])
+        ends.append(buf.written)
+    frame = 64
+    oldest = buf.written - (buf.capacity - buf.tail_input_samples(frame))  # the last end still readable
+    assert buf.readable(oldest, frame) and not buf.readable(oldest - 1, frame)
+    readable = [e for e in ends if buf.readable(e, frame)]
+    assert readable == [e for e in ends if e >= oldest] and len(readable) < len(ends)
+    got = buf.frames_ending_at(readable + [oldest], frame).numpy()
+    for row, end in zip(got, readable + [oldest]):
+        np.testing.assert_array_equal(row, ramp[:, end - frame:end])
+    with pytest.raises(AudioInputError, match="no longer in the 1.0 s buffer"):
+        buf.frames_ending_at([oldest - 1], frame)
+    assert buf.frames_ending_at([], frame).shape == (0, 2, frame)
+    buf.reset()
+    assert buf.written == 0

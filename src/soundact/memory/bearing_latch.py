@@ -71,7 +71,8 @@ class BearingLatchMemory(AudioMemory):
         heard_after = n_heard - heard.cumsum(1)  # heard steps strictly after each step
         cues = features[..., [ILD, LAG, PEAK, LEVEL]].to(state.dtype)
         fresh = torch.cat([torch.ones_like(cues[..., :1]), cues, poses[..., :3].to(state.dtype)], dim=-1)
-        fresh = fresh * (weight.to(state.dtype) * torch.pow(decay, heard_after))[..., None]
+        fresh = torch.where(active[..., None], fresh * (weight.to(state.dtype) * torch.pow(decay, heard_after))[..., None],
+                            torch.zeros_like(fresh))  # a step not heard adds nothing, whatever its values
         sums = torch.cat([state[:, :1], state[:, CUES], state[:, ORIGIN]], dim=1)
         sums = sums * torch.pow(decay, n_heard) + fresh.sum(1)
         # the age: the steps taken since the last heard one (or since the state's, plus its age, if none was heard)

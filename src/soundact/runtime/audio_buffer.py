@@ -178,6 +178,8 @@ class StereoRingBuffer:
         ``samples`` before it, each resampled from its own tail as :meth:`latest` would have done at that moment,
         all in one call (a runner reads the frames of a chunk's steps at once)."""
         need = self.tail_input_samples(samples)
+        if not ends:
+            return torch.zeros(0, self.channels, samples)
         starts = []
         for end in ends:
             if not self.readable(end, samples):

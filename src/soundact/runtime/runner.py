@@ -226,7 +226,8 @@ class PolicyRunner:
     # step, the same numbers as step by step (a test checks) at a fraction of the per-step overhead.
     @property
     def memory_state(self) -> torch.Tensor | None:
-        """The memory's state after every step taken so far (``None`` for a policy without a memory)."""
+        """The memory's state after every step taken so far (``None`` for a policy without a memory). Reading it
+        runs the queued steps, so read it from the thread that calls ``select_action``, as the runners do."""
         self._flush_memory()
         return self._memory_state
 
@@ -257,9 +258,10 @@ class PolicyRunner:
         ends = [end for end, _ in self._memory_pending]
         poses = torch.from_numpy(np.stack([pose for _, pose in self._memory_pending]))[None].to(self.device)
         frames = self.audio.frames_ending_at(ends, memory.frame)[:, :2].to(self.device)  # [steps, 2, frame]
-        features = memory.step_features(frames, self.privileged)[None]  # [1, steps, F]
-        mask = torch.ones(features.shape[:2], dtype=torch.bool, device=self.device)
-        self._memory_state = memory.scan(features, poses, mask, state=self._memory_state)
+        with torch.autocast(self.device.type, enabled=False):  # fp32, as training computes it, whatever the caller's
+            features = memory.step_features(frames, self.privileged)[None]  # [1, steps, F]
+            mask = torch.ones(features.shape[:2], dtype=torch.bool, device=self.device)
+            self._memory_state = memory.scan(features, poses, mask, state=self._memory_state)
         self._memory_pending.clear()
 
     def _push(self, obs: dict, audio_rate: int | None) -> None:
