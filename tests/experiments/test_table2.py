@@ -57,7 +57,10 @@ def test_a_toy_table_ii_runs_the_memory_settings_with_fresh_episodes_and_checks_
     assert names == ["sound_stops_1s-fresh/00-left", "sound_stops_1s-fresh/01-right"]
     assert all(e["hold_steps"] > 0 for e in fresh["episodes"])  # memory episodes: the arm held while it rings
     paths = write_table(table, tmp_path, title=TITLE, claims=MEMORY_CLAIMS, claims_title=CLAIMS_TITLE)
-    assert paths["md"].read_text().startswith(f"# {TITLE}")
+    md = paths["md"].read_text()
+    assert md.startswith(f"# {TITLE}")
+    assert [(r["fresh_k"] <= 2, r["fresh_n"]) for r in table] == [(True, 2), (True, 2)]  # the fresh ones alone
+    assert f"| {table[1]['fresh_k']}/2 | " in md.split("| bearing_latch |")[1].splitlines()[0]
     verdicts = {v["claim"]: v for v in csv.DictReader(paths["verdicts_csv"].open())}
     stops_1s = next(c.key for c in MEMORY_CLAIMS if c.right == OURS and c.setting == "sound_stops_1s" and c.left == LATCH)
     assert verdicts[stops_1s]["verdict"] in ("holds", "reversed", "within noise")

@@ -190,6 +190,10 @@ def _table_row(r: Row, per_seed: list[list[tuple[bool, bool, str, bool]]], steps
     for side in ("left", "right"):
         eps = [e for e in pooled if e[2] == side]
         row[f"{side}_k"], row[f"{side}_n"] = sum(e[0] for e in eps), len(eps)
+    fresh = [e for e in pooled if e[3]]  # the fresh episodes alone: the measure the memory targets are set in
+    fresh_k = sum(e[0] for e in fresh)
+    row["fresh_k"], row["fresh_n"] = fresh_k, len(fresh)
+    row["fresh_lo"], row["fresh_hi"] = wilson(fresh_k, len(fresh)) if fresh else (None, None)
     row["paper_sr"] = _fmt(r.paper[0], r.paper[1]) if r.paper else ""
     row["paper_psr"] = _fmt(r.paper[2], r.paper[3]) if r.paper else ""
     return row
@@ -249,18 +253,24 @@ def write_table(table: list[dict], out: str | Path, title: str = "Table I on the
     if fresh:
         lines.append(f"In distribution (and in the memory settings): the fixed episodes plus {fresh} fresh ones per "
                      "seed (drawn like the training ones, seeds the dataset never used); `sr_fixed_mean` in the CSV "
-                     "is the fixed ones alone.")
+                     "is the fixed ones alone; fresh: the fresh ones alone, pooled over seeds, with their Wilson "
+                     "interval.")
+    extra = " fresh | fresh 95 % |" if fresh else ""
     group = None
     for row in table:
         if row["group"] != group:
             group = row["group"]
             lines += ["", f"**{group}**", "",
-                      "| method | SR | SR 95 % | PSR | PSR 95 % | n | left | right | SR (paper) | PSR (paper) |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+                      "| method | SR | SR 95 % | PSR | PSR 95 % | n | left | right |" + extra + " SR (paper) | PSR (paper) |",
+                      "|---|---|---|---|---|---|---|---|" + ("---|---|" if fresh else "") + "---|---|"]
+        fresh_cells = ""
+        if fresh:
+            fresh_cells = (f" {row['fresh_k']}/{row['fresh_n']} | {row['fresh_lo']:.2f}-{row['fresh_hi']:.2f} |"
+                           if row["fresh_n"] else " | |")
         lines.append(
             f"| {row['method']} | {_fmt(row['sr_mean'], row['sr_std'])} | {row['sr_lo']:.2f}-{row['sr_hi']:.2f} | "
             f"{_fmt(row['psr_mean'], row['psr_std'])} | {row['psr_lo']:.2f}-{row['psr_hi']:.2f} | {row['episodes']} | "
-            f"{row['left_k']}/{row['left_n']} | {row['right_k']}/{row['right_n']} | {row['paper_sr']} | "
+            f"{row['left_k']}/{row['left_n']} | {row['right_k']}/{row['right_n']} |{fresh_cells} {row['paper_sr']} | "
             f"{row['paper_psr']} |")
     paths["md"].write_text("\n".join(lines) + "\n")
     _plot(table, paths["png"])
