@@ -175,6 +175,7 @@ class AsyncPolicyRunner(PolicyRunner):
         which with the queue behind it is what real-time chunking commits the chunk to."""
         if self._executor is None:
             raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
+        t_request = time.perf_counter()  # before the snapshot, which runs the memory's queued steps: they count
         snap = self.snapshot()
         given, weight, n_committed, n_guided = None, None, 0, 0
         if self.real_time_chunking and executed is not None:
@@ -185,7 +186,7 @@ class AsyncPolicyRunner(PolicyRunner):
             n_committed, n_guided = len(committed), len(guided)
             if n_guided:
                 weight = np.concatenate([np.ones(n_committed, np.float32), soft_mask(n_guided)])
-        self._pending = _Pending(self._executor.submit(self._work, snap, given, weight), step, time.perf_counter(),
+        self._pending = _Pending(self._executor.submit(self._work, snap, given, weight), step, t_request,
                                  n_committed, n_guided)
 
     def _ready(self, step: int) -> bool:
