@@ -3,8 +3,8 @@
 For each spec (``ours@cpu``, ``ours+bearing_latch@cpu``, ``ours+gru@cpu``; random weights, a fitted normaliser)
 this times, in interleaved rounds on one thread pool: the chunk (``predict_chunk``: the encoders, the memory's
 token, the fusion and the head) and the memory's steps for the 8 control steps a chunk serves (each: a 64 ms
-frame's features and one state update), two ways in turn: one at a time at every observation (the runner before
-2026-12-25) and queued, then run together when the state is read (the runner now). The cost per chunk is the chunk
+frame's features and one state update), two ways in turn: one at a time at every observation (the runner's former way)
+and queued, then run together when the state is read (the runner now). The cost per chunk is the chunk
 plus its 8 steps. The table (medians, and the ratios to ``ours@cpu``) is printed and written to
 docs/results/memory-latency.md with the CPU.
 

@@ -69,6 +69,7 @@ class BearingLatchMemory(AudioMemory):
         heard = active.to(state.dtype)
         n_heard = heard.sum(1, keepdim=True)  # [B, 1]
         heard_after = n_heard - heard.cumsum(1)  # heard steps strictly after each step
+        heard_from_here = heard_after + heard  # heard steps at or after each step
         cues = features[..., [ILD, LAG, PEAK, LEVEL]].to(state.dtype)
         fresh = torch.cat([torch.ones_like(cues[..., :1]), cues, poses[..., :3].to(state.dtype)], dim=-1)
         fresh = torch.where(active[..., None], fresh * (weight.to(state.dtype) * torch.pow(decay, heard_after))[..., None],
@@ -76,7 +77,6 @@ class BearingLatchMemory(AudioMemory):
         sums = torch.cat([state[:, :1], state[:, CUES], state[:, ORIGIN]], dim=1)
         sums = sums * torch.pow(decay, n_heard) + fresh.sum(1)
         # the age: the steps taken since the last heard one (or since the state's, plus its age, if none was heard)
-        heard_from_here = n_heard - heard.cumsum(1) + heard  # heard steps at or after each step
         since = (mask & (heard_from_here == 0)).to(state.dtype).sum(1, keepdim=True)
         age = since + torch.where(n_heard > 0, torch.zeros_like(since), state[:, AGE:])
         return torch.cat([sums, age], dim=1)
