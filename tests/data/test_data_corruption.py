@@ -120,8 +120,9 @@ def silent_store(path, silent: set[int], episodes: int = 4):
     return store
 
 
-@pytest.mark.parametrize("silent, listed", [({1}, "1 of 4 episodes (1)"), ({0, 3}, "2 of 4 episodes (0, 3)"),
-                                             ({0, 1, 2, 3}, "4 of 4 episodes (0, 1, 2, 3)")])
+@pytest.mark.parametrize("silent, listed", [({1}, "1 of 4 episodes (episode 1)"),
+                                             ({0, 3}, "2 of 4 episodes (episodes 0, 3)"),
+                                             ({0, 1, 2, 3}, "4 of 4 episodes (episodes 0, 1, 2, 3)")])
 def test_audio_that_is_all_zeros_is_refused_naming_the_episodes(tmp_path, silent, listed):
     silent_store(tmp_path / "ds.zarr", silent)
     with pytest.raises(DatasetError, match=r"data/audio is all zeros \(or empty\) in " + listed.replace("(", r"\(").replace(")", r"\)")):

@@ -234,11 +234,11 @@ def test_number_of_writes_per_append(tmp_path, monkeypatch):
     store.append_episode(**make_episode(0, 4))
     calls = _count_writes(monkeypatch, crash_at=-1)
     store.append_episode(**make_episode(1, 4))
-    # 6 data arrays resized and written, 2 boundaries resized and written, 1 info update
-    assert calls[0] == 17
+    # 6 data arrays resized and written, 2 boundaries resized and written, the info and checksums updates
+    assert calls[0] == 18
 
 
-@pytest.mark.parametrize("crash_at", range(1, 18))
+@pytest.mark.parametrize("crash_at", range(1, 19))
 def test_crash_at_any_write_leaves_a_readable_store(tmp_path, monkeypatch, crash_at):
     p = tmp_path / "a.zarr"
     store = EpisodeStore.create(p, META)

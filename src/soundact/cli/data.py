@@ -58,6 +58,14 @@ def _verify(args) -> int:
     store.verify(decode=not args.no_decode, silent_audio=args.silent_audio)
     print(f"{store.path}: ok: {store.num_episodes} episodes, {store.num_steps} steps, audio {store.audio_channels} ch "
           f"at {store.audio_rate} Hz; every rule of the format holds")
+    summed = sum(store.episode_checksums(i) is not None for i in range(store.num_episodes))
+    if args.no_decode:
+        print("checksums: not compared (--no-decode reads no data)")
+    elif summed == store.num_episodes:
+        print(f"checksums: all {summed} episodes match what was written")
+    else:
+        print(f"checksums: {summed} of {store.num_episodes} episodes have them and match; the others were written "
+              "before soundact kept checksums, so only the rules above were checked for them")
     # the identity a run records in run.json: the same data on any machine gives the same digest
     print(f"digest {dataset_identity(store)['digest']}")
     return 0

@@ -17,9 +17,12 @@ The rules, in the order they are checked:
    exactly zero throughout (what a lost chunk reads as there; where every chunk is written, a lost one is caught
    as missing).
 
+5. checksums (``decode``): each episode's arrays against the digests written when it was appended
+   (:mod:`soundact.data.checksums`): swapped chunks, a lost chunk read as zeros, edits that keep every value
+   plausible. Stores written before the digests existed have none to compare.
+
 Shifted episode boundaries show as timestamps that jump back; a changed rate as steps of the wrong length; a
-byte-order flip as values out of range. Swapped chunks of the state or action arrays, and edits to images or
-audio samples that keep them plausible, are not detectable without checksums, which the format does not keep.
+byte-order flip as values out of range; whatever keeps every rule, as a checksum that no longer matches.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import DatasetError
+from . import checksums
 from .layout import AUDIO_ARRAY, REQUIRED_META, STEP_ARRAYS, chunks_over
 
 if TYPE_CHECKING:
@@ -50,6 +54,8 @@ def verify_store(store: EpisodeStore, *, decode: bool = True, silent_audio: bool
         return
     _check_chunks(store, decode, silent_audio, DatasetError)
     _check_steps(store, DatasetError)
+    if decode:
+        _check_checksums(store, DatasetError)
 
 
 def check_meta_rates(p: object, meta: dict) -> None:
@@ -115,9 +121,30 @@ def _check_chunks(store: EpisodeStore, decode: bool, silent_audio: bool, error: 
         shown = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
         raise error(
             f"{store.path}: data/audio is all zeros (or empty) in {len(bad)} of {store.num_episodes} episodes "
-            f"({shown}): microphones never record exact digital silence for a whole episode, so the audio was lost "
+            f"({'episode' if len(bad) == 1 else 'episodes'} {shown}): microphones never record exact digital silence for a whole episode, so the audio was lost "
             "or never written. Re-record those episodes (or train a policy without audio)"
         )
+
+
+def _check_checksums(store: EpisodeStore, error: type[Exception]) -> None:
+    """Every episode's arrays against the digests written with it (rule 5): what no value rule can see."""
+    for e in range(store.num_episodes):
+        want = store.episode_checksums(e)
+        if want is None:
+            continue
+        lo, hi = store.episode_bounds(e)
+        a_lo, a_hi = store.audio_bounds(e)
+        for name in [*STEP_ARRAYS, AUDIO_ARRAY]:
+            if name not in want:
+                continue
+            values = store.read_audio(a_lo, a_hi) if name == AUDIO_ARRAY else store.read_steps(name, lo, hi)
+            if checksums.digest(values) != want[name]:
+                span = f"samples {a_lo}-{a_hi - 1}" if name == AUDIO_ARRAY else f"steps {lo}-{hi - 1}"
+                raise error(
+                    f"{store.path}: data/{name}: episode {e} ({span}) does not match the checksum written with it: "
+                    "its bytes changed after it was appended (chunks swapped, edited, lost or damaged). Restore "
+                    "the store from a copy or re-record the episode"
+                )
 
 
 def _first_bad(mask: np.ndarray) -> tuple[int, ...]:

@@ -147,7 +147,7 @@ def create_layout(group: Any, meta: dict, shapes: Shapes) -> None:
     for name in ("episode_ends", "audio_episode_ends"):
         mg.create_array(name, shape=(0,), dtype="int64", chunks=(LOWDIM_CHUNK,), fill_value=UNWRITTEN,
                         config=WRITE_ALL)
-    mg.attrs["episode_info"] = []
+    mg.attrs.update({"episode_info": [], "episode_checksums": []})  # see data/checksums.py
     shapes.update_meta(meta)
     group.attrs.update({"format": FORMAT, "version": VERSION, "meta": meta, ALL_CHUNKS: True})
     if shapes.complete:

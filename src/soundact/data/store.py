@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DatasetError
+from . import checksums
 from .checks import check_meta_rates
 from .episode import Episode, jsonable, validate_episode
 from .layout import (
@@ -170,9 +171,19 @@ class EpisodeStore:
                 f"{p}: meta attribute episode_info has {len(info) if isinstance(info, list) else 'no'} entries "
                 f"for {n_ep} episodes (one mapping per episode), got {info!r:.80}"
             )
+        sums = g["meta"].attrs.get(checksums.ATTRIBUTE)
+        if sums is not None and (not isinstance(sums, list) or len(sums) < n_ep
+                                 or not all(x is None or isinstance(x, dict) for x in sums[:n_ep])):
+            raise DatasetError(
+                f"{p}: meta attribute {checksums.ATTRIBUTE} has {len(sums) if isinstance(sums, list) else 'no'} "
+                f"entries for {n_ep} episodes (one mapping, or null, per episode), got {sums!r:.80}"
+            )
         self._ends = ends
         self._audio_ends = audio_ends
         self._info = [dict(x) for x in info[:n_ep]]
+        # None: a store from before the checksums (nothing to compare); an entry None: an episode appended to one
+        self._checksums: list[dict | None] | None = None if sums is None else [
+            None if x is None else dict(x) for x in sums[:n_ep]]
         return n_ep
 
     def _load_arrays(self, n_ep: int) -> None:
@@ -340,6 +351,12 @@ class EpisodeStore:
     def episode_info(self, i: int) -> dict:
         return dict(self._info[self._check_index(i)])
 
+    def episode_checksums(self, i: int) -> dict[str, str] | None:
+        """The digests written with episode ``i`` (:mod:`soundact.data.checksums`); None where none were."""
+        j = self._check_index(i)
+        entry = None if self._checksums is None else self._checksums[j]
+        return None if entry is None else dict(entry)
+
     def episode(self, i: int) -> Episode:
         """Episode ``i``'s arrays, with ``audio_index`` local to its audio."""
         j = self._check_index(i)
@@ -447,27 +464,33 @@ class EpisodeStore:
         self._truncate_tail(n0, m0, n_ep)
 
         # 1. the data, beyond the committed prefix
+        stored: dict[str, np.ndarray] = {}
         for name in STEP_ARRAYS:
             arr = self._arrays[name]
             arr.resize((n0 + t,) + tuple(arr.shape[1:]))
             values = ep[name] + m0 if name == "audio_index" else ep[name]
-            arr[n0 : n0 + t] = values
+            stored[name] = np.asarray(values, dtype=STEP_ARRAYS[name])
+            arr[n0 : n0 + t] = stored[name]
         au = self._arrays[AUDIO_ARRAY]
         au.resize((au.shape[0], m0 + n_a))
+        stored[AUDIO_ARRAY] = np.asarray(ep["audio"], dtype=np.float32)
         if n_a:
-            au[:, m0 : m0 + n_a] = ep["audio"]
-        # 2. the audio boundary and the info (ignored by readers until step 3 commits them)
+            au[:, m0 : m0 + n_a] = stored[AUDIO_ARRAY]
+        # 2. the audio boundary, the info and the checksums (ignored by readers until step 3 commits them)
         aends = g["meta"]["audio_episode_ends"]
         aends.resize((n_ep + 1,))
         aends[n_ep] = m0 + n_a
         info_list = list(self._info) + [ep["info"]]
-        g["meta"].attrs["episode_info"] = info_list
+        sums_list = list(self._checksums if self._checksums is not None else [None] * n_ep)
+        sums_list.append(checksums.episode_digests(stored))
+        g["meta"].attrs.update({"episode_info": info_list, checksums.ATTRIBUTE: sums_list})
         # 3. commit
         self._commit(n_ep, n0 + t)
 
         self._ends = np.append(self._ends, np.int64(n0 + t))
         self._audio_ends = np.append(self._audio_ends, np.int64(m0 + n_a))
         self._info = info_list
+        self._checksums = sums_list
         return n_ep
 
     def _commit(self, n_ep: int, n_steps: int) -> None:
@@ -492,3 +515,6 @@ class EpisodeStore:
                 meta[name].resize((n_ep,))
         if len(meta.attrs.get("episode_info", [])) != n_ep:
             meta.attrs["episode_info"] = list(self._info)
+        sums = meta.attrs.get(checksums.ATTRIBUTE)
+        if isinstance(sums, list) and len(sums) != n_ep:
+            meta.attrs[checksums.ATTRIBUTE] = list(self._checksums or [])
