@@ -98,10 +98,12 @@ def test_a_step_budget_below_one_is_refused(dataset, tmp_path, bad):
 
 
 def test_max_steps_0_on_the_command_line_is_an_error(dataset, tmp_path, capsys):
-    code = main(["train", str(spec_file(tmp_path)), "--data", str(dataset), "--out", str(tmp_path / "run"),
-                 "--max-steps", "0", "--no-progress"])
+    with pytest.raises(SystemExit) as stop:  # argparse: the flag's range, before anything runs
+        main(["train", str(spec_file(tmp_path)), "--data", str(dataset), "--out", str(tmp_path / "run"),
+              "--max-steps", "0", "--no-progress"])
     err = capsys.readouterr()
-    assert code == 2 and "max_steps must be an int >= 1" in err.err and "Traceback" not in err.err
+    assert stop.value.code == 2 and "argument --max-steps: expected an integer >= 1, got '0'" in err.err
+    assert "Traceback" not in err.err
     assert "checkpoint" not in err.out and not (tmp_path / "run").exists()
 
 
@@ -244,3 +246,16 @@ def test_a_downloaded_checkpoint_beside_the_user_s_spec_is_not_a_run_folder(data
         with pytest.raises(TrainingError, match=r"not a soundact run folder .*spec.yaml"):
             train(tiny_spec("audio_only"), dataset, folder, max_steps=1, progress=False, overwrite=overwrite)
     assert (folder / "spec.yaml").read_text() == "my notes"
+
+
+@pytest.mark.parametrize("text", ["the user's own notes\n", "{}", '{"format": "someone-else/1"}', "\xff\xfe"])
+def test_a_run_json_that_is_not_a_run_record_is_the_user_s_file(dataset, tmp_path, text):
+    """Found by the fault round: a folder holding only the user's own run.json was taken for a run's and
+    everything in it replaced."""
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "run.json").write_text(text)
+    for overwrite in (False, True):
+        with pytest.raises(TrainingError, match=r"not a soundact run folder .*training would write over the run.json"):
+            train(tiny_spec("audio_only"), dataset, folder, max_steps=1, progress=False, overwrite=overwrite)
+    assert [p.name for p in folder.iterdir()] == ["run.json"] and (folder / "run.json").read_text() == text

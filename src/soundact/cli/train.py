@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import CliError
-from .flags import SEED, WORKERS
+from .flags import COUNT, SEED, WORKERS
 
 
 def run(args) -> int:
@@ -57,7 +57,7 @@ def add_parser(sub) -> None:
     p.add_argument("--epochs", type=int, help="same as --set training.epochs=N")
     p.add_argument("--batch-size", type=int, help="same as --set training.batch_size=N")
     p.add_argument("--seed", type=SEED, help="same as --set training.seed=N")
-    p.add_argument("--max-steps", type=int, help="stop after this many optimizer steps")
+    p.add_argument("--max-steps", type=COUNT, help="stop after this many optimizer steps")
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in --out, replacing the run (trained model, training state, log) it holds")
     p.add_argument("--device", help="cpu, cuda, cuda:1 ... (default: cuda if available)")

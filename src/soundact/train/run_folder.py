@@ -33,8 +33,19 @@ RUN_FILES = (RUN_FILE, SPEC_FILE, METRICS_FILE, PLOT_FILE, TENSORBOARD_DIR, STAT
 
 def is_run_folder(run_dir: Path) -> bool:
     """A run's folder: it holds the marker, or a training state (a run made before the marker). A bare
-    ``model.safetensors`` does not make one: a downloaded checkpoint beside the user's own files is theirs."""
-    return any((run_dir / name).exists() for name in (RUN_FILE, STATE_FILE))
+    ``model.safetensors`` does not make one: a downloaded checkpoint beside the user's own files is theirs; nor
+    does a ``run.json`` that is not a soundact run record (the user's own file of that name)."""
+    return (run_dir / STATE_FILE).exists() or _is_run_record(run_dir / RUN_FILE)
+
+
+def _is_run_record(path: Path) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        saved = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError, OSError):
+        return False
+    return isinstance(saved, dict) and saved.get("format") == RUN_FORMAT
 
 
 def check_run_dir(
