@@ -48,7 +48,11 @@ class VideoWriter:
             stream = self._container.add_stream(codec, rate=self.rate)
         except Exception as exc:  # noqa: BLE001 - an unknown or missing encoder
             raise BridgeError(f"{path}: cannot open the {codec!r} video encoder: {exc}") from None
-        stream.width, stream.height, stream.pix_fmt = width, height, pix_fmt
+        try:
+            stream.width, stream.height, stream.pix_fmt = width, height, pix_fmt
+        except Exception as exc:  # noqa: BLE001 - PyAV's ValueError for a pixel format it does not know
+            self._container.close()
+            raise BridgeError(f"{path}: pix_fmt {pix_fmt!r} cannot be used with {codec!r}: {exc}") from None
         # a key frame every `gop` frames: LeRobot's readers seek to one and decode forward from it
         options = {"g": str(gop)}
         if crf is not None:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ....staging import recover
-from ...store import EpisodeStore
+from ...store import DatasetError, EpisodeStore
 from .. import BridgeError, staged_folder
 from ..wav import read_wav
 from .reader import LeRobotFolder
@@ -89,10 +89,18 @@ def import_lerobot(
                 store = EpisodeStore.create(tmp, meta, image_shape=features.hw, state_dim=features.dims["state"],
                                             action_dim=features.dims["action"], audio_channels=sound.shape[0])
             _check_wav(store, audio, i, rate, sound)
-            store.append_episode(**_episode_arrays(ds, i, features, audio, rate, sound))
+            arrays = _episode_arrays(ds, i, features, audio, rate, sound)
+            try:
+                store.append_episode(**arrays)
+            except DatasetError as exc:  # said of the source episode, not of the staged store beside ``out``
+                raise BridgeError(str(exc).replace(f"{tmp}: ", f"{ds.root}: ")) from None
         if store is None:
             raise BridgeError(f"{ds.root}: the dataset has no episodes")
     return EpisodeStore.open(out)
+
+
+# LeRobot's bookkeeping columns (and the two a soundact export adds): never a state or an action
+BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index", AUDIO_INDEX, "soundact.timestamp")
 
 
 def _features(ds: LeRobotFolder, image_key: str | None, state_key: str, action_key: str) -> _Features:
@@ -104,6 +112,11 @@ def _features(ds: LeRobotFolder, image_key: str | None, state_key: str, action_k
     ds.feature(image_key, "image", ("video", "image"))
     dims = {}
     for key, role in ((state_key, "state"), (action_key, "action")):
+        if key in BOOKKEEPING:
+            raise BridgeError(
+                f"{ds.info_path}: {key!r} is one of LeRobot's bookkeeping columns ({', '.join(BOOKKEEPING)}), not "
+                f"a {role}; name the {role} feature (--{role}-key)"
+            )
         ft = ds.feature(key, role)
         if ft["dtype"] in ("video", "image", "string") or len(ft["shape"]) != 1:
             raise BridgeError(
@@ -114,9 +127,33 @@ def _features(ds: LeRobotFolder, image_key: str | None, state_key: str, action_k
     return _Features(image_key, state_key, action_key, dims, ds.image_hw(image_key))
 
 
+def _export_audio_entry(ds: LeRobotFolder) -> dict | None:
+    """info.json's ``audio`` entry, as a soundact export writes it, checked field by field (None if absent)."""
+    ours = ds.info.get("audio")
+    if ours is None:
+        return None
+    where = f"{ds.info_path}: audio"
+    if not isinstance(ours, dict):
+        raise BridgeError(f"{where} must be an object, got {type(ours).__name__}")
+    path = ours.get("path")
+    if path is not None:
+        if not isinstance(path, str) or Path(path).is_absolute() or ".." in Path(path).parts:
+            raise BridgeError(f"{where}.path must be a file pattern inside the dataset folder, got {path!r}")
+    for key in ("index_column", "time_column"):
+        if ours.get(key) is not None and (not isinstance(ours[key], str) or ours[key] not in ds.features):
+            raise BridgeError(f"{where}.{key} must name one of the features, got {ours[key]!r}")
+    rate = ours.get("sample_rate")
+    if rate is not None and (type(rate) is not int or not 1000 <= rate <= 768000):
+        raise BridgeError(f"{where}.sample_rate must be a whole number of Hz in 1000..768000, got {rate!r}")
+    channels = ours.get("channels")
+    if channels is not None and (type(channels) is not int or channels < 1):
+        raise BridgeError(f"{where}.channels must be a positive integer, got {channels!r}")
+    return ours
+
+
 def _audio(ds: LeRobotFolder, audio_dir: str | Path | None, audio_pattern: str | None,
            audio_offset: float | None) -> _Audio:
-    ours = ds.info.get("audio") if isinstance(ds.info.get("audio"), dict) else None
+    ours = _export_audio_entry(ds)
     if audio_dir is None:
         if ours is None or "path" not in ours:
             raise BridgeError(
@@ -131,8 +168,9 @@ def _audio(ds: LeRobotFolder, audio_dir: str | Path | None, audio_pattern: str |
         try:
             files.append(Path(template.format(episode_index=i, index=i)))
         except (KeyError, IndexError, ValueError) as exc:
+            source = f"{ds.info_path}: audio.path" if audio_dir is None else "audio pattern (--audio-pattern)"
             raise BridgeError(
-                f"audio pattern {template!r} cannot be filled in ({type(exc).__name__}: {exc}); "
+                f"{source} {template!r} cannot be filled in ({type(exc).__name__}: {exc}); "
                 "use {episode_index}, e.g. episode_{episode_index:06d}.wav"
             ) from None
     missing = [(i, p) for i, p in enumerate(files) if not p.is_file()]
@@ -202,9 +240,11 @@ def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate
     # LeRobot's timestamps are float32 k / fps: take the exact grid value where they are on it, so that the
     # audio index below does not shift by a sample through float32 rounding
     ts = np.where(np.abs(ts - grid) < 1e-4, grid, ts)
+    _check_increasing(path, i, "timestamp", ts)
     images = ds.images(i, f.image_key, path, rows, ts)
     if audio.time_column and audio.time_column in rows.column_names:
         ts = ds.column(path, rows, audio.time_column, 1)[:, 0].astype(np.float64)  # the store's own timestamps
+        _check_increasing(path, i, audio.time_column, ts)
     h, w = f.hw
     if images.shape[1:3] != (h, w):
         raise BridgeError(
@@ -219,10 +259,25 @@ def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate
     ep = ds.episodes[i]
     info = _episode_info(ep)
     info.update(lerobot_episode_index=i, tasks=list(ep.get("tasks") or []))
-    return {"image": images,
-            "state": ds.column(path, rows, f.state_key, f.dims["state"]).astype(np.float32),
-            "action": ds.column(path, rows, f.action_key, f.dims["action"]).astype(np.float32),
-            "timestamp": ts, "audio": sound, "audio_index": audio_index, "info": info}
+    values = {}
+    for role, key in (("state", f.state_key), ("action", f.action_key)):
+        values[role] = ds.column(path, rows, key, f.dims[role]).astype(np.float32)
+        bad = np.argwhere(~np.isfinite(values[role]))
+        if bad.size:
+            k, d = (int(x) for x in bad[0])
+            raise BridgeError(f"{path}: column {key!r} (the {role}) of episode {i} has a non-finite value "
+                              f"{values[role][k, d]} at frame {k}, entry {d}")
+    return {"image": images, **values, "timestamp": ts, "audio": sound, "audio_index": audio_index, "info": info}
+
+
+def _check_increasing(path: Path, i: int, column: str, ts: np.ndarray) -> None:
+    ok = np.isfinite(ts)
+    steps = np.diff(ts) > 0
+    if not ok.all() or not steps.all():
+        k = int(np.flatnonzero(~ok)[0]) if not ok.all() else int(np.flatnonzero(~steps)[0]) + 1
+        before = f"{ts[k - 1]:.4f} s at frame {k - 1} to " if k else ""
+        raise BridgeError(f"{path}: column {column!r} of episode {i} must be finite and increase frame by frame; it "
+                          f"goes from {before}{ts[k]} at frame {k}")
 
 
 def _names(names: Any, dim: int) -> list[str] | None:

@@ -51,10 +51,20 @@ class LeRobotFolder:
         for key, ft in info["features"].items():
             if not isinstance(ft, dict) or "dtype" not in ft or "shape" not in ft:
                 raise BridgeError(f"{info_path}: features[{key!r}] needs 'dtype' and 'shape', got {ft!r}")
+            shape = ft["shape"]
+            if not isinstance(shape, list) or not all(type(d) is int and d >= 1 for d in shape):
+                raise BridgeError(
+                    f"{info_path}: features[{key!r}] shape must be a list of positive integers, got {shape!r}"
+                )
         self.info = info
         self.fps = float(fps)
         self.features: dict[str, dict] = info["features"]
         self.episodes = self._load_episodes()
+        total = info.get("total_episodes")
+        if total is not None and (type(total) is not int or total != len(self.episodes)):
+            raise BridgeError(
+                f"{info_path}: total_episodes is {total!r} but meta/episodes lists {len(self.episodes)} episodes"
+            )
         self.tasks = self._load_tasks()
         self._data_cache: tuple[Path, Any] | None = None
 
@@ -82,6 +92,13 @@ class LeRobotFolder:
         idx = [int(r["episode_index"]) for r in rows]
         if idx != list(range(len(idx))):
             raise BridgeError(f"{folder}: episode_index values must be 0..{len(idx) - 1}, got {idx[:20]}")
+        for r in rows:  # the global frame range [from, to) must hold the episode's length
+            lo, hi, n = int(r["dataset_from_index"]), int(r["dataset_to_index"]), int(r["length"])
+            if lo < 0 or hi - lo != n:
+                raise BridgeError(
+                    f"{folder}: episode {r['episode_index']}: dataset_from_index {lo} to dataset_to_index {hi} does "
+                    f"not span its length {n}"
+                )
         return rows
 
     def _load_tasks(self) -> dict[int, str]:
@@ -157,6 +174,14 @@ class LeRobotFolder:
             )
         if rows.num_rows == 0:
             raise BridgeError(f"{path}: episode {i} has no frames")
+        if "index" in rows.column_names:  # LeRobot's global frame index: what the episode table's range counts
+            index = rows.column("index").to_numpy(zero_copy_only=False)
+            lo = int(ep["dataset_from_index"])
+            if not np.array_equal(index, np.arange(lo, lo + rows.num_rows)):
+                raise BridgeError(
+                    f"{path}: episode {i}'s frames have index {index[:3].tolist()}..., but meta/episodes says they "
+                    f"are dataset_from_index {lo} to dataset_to_index {ep['dataset_to_index']}"
+                )
         return path, rows
 
     def column(self, path: Path, rows, key: str, width: int) -> np.ndarray:
