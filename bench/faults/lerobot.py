@@ -15,6 +15,7 @@ import numpy as np
 from .harness import Case, cli
 from .stores import Pristine, make_store
 
+
 class Exported:
     """The small store exported once (video and PNG frames), copied per case."""
 

@@ -119,9 +119,10 @@ def _check_chunks(store: EpisodeStore, decode: bool, silent_audio: bool, error: 
     if decode and not silent_audio and not heard.all():
         bad = np.flatnonzero(~heard).tolist()
         shown = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
+        which = f"{'episode' if len(bad) == 1 else 'episodes'} {shown}"
         raise error(
             f"{store.path}: data/audio is all zeros (or empty) in {len(bad)} of {store.num_episodes} episodes "
-            f"({'episode' if len(bad) == 1 else 'episodes'} {shown}): microphones never record exact digital silence for a whole episode, so the audio was lost "
+            f"({which}): microphones never record exact digital silence for a whole episode, so the audio was lost "
             "or never written. Re-record those episodes (or train a policy without audio)"
         )
 

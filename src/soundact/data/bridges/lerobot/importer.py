@@ -136,9 +136,8 @@ def _export_audio_entry(ds: LeRobotFolder) -> dict | None:
     if not isinstance(ours, dict):
         raise BridgeError(f"{where} must be an object, got {type(ours).__name__}")
     path = ours.get("path")
-    if path is not None:
-        if not isinstance(path, str) or Path(path).is_absolute() or ".." in Path(path).parts:
-            raise BridgeError(f"{where}.path must be a file pattern inside the dataset folder, got {path!r}")
+    if path is not None and (not isinstance(path, str) or Path(path).is_absolute() or ".." in Path(path).parts):
+        raise BridgeError(f"{where}.path must be a file pattern inside the dataset folder, got {path!r}")
     for key in ("index_column", "time_column"):
         if ours.get(key) is not None and (not isinstance(ours[key], str) or ours[key] not in ds.features):
             raise BridgeError(f"{where}.{key} must name one of the features, got {ours[key]!r}")
