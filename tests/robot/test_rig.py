@@ -158,3 +158,46 @@ def test_numeric_flags_out_of_range_are_one_line_errors_before_anything_runs(arg
     err = capsys.readouterr().err
     assert info.value.code == 2 and f"argument {flag}: expected " in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+# -- found by the fault round (bench/fault_round.py) ----------------------------------------------------------
+@pytest.mark.parametrize("kind", [["real"], {"a": 1}, 3])
+def test_a_kind_that_is_not_a_name_is_refused(kind):
+    with pytest.raises(RigError, match=r"kind: expected 'real' or 'sim', got"):
+        parse_rig({**REAL, "kind": kind})
+
+
+def test_a_rig_file_that_is_not_text_or_too_large_is_refused(tmp_path):
+    binary = tmp_path / "bin.yaml"
+    binary.write_bytes(b"\x00\xff\xfe")
+    with pytest.raises(RigError, match=r"bin.yaml: not a text file \(not UTF-8"):
+        load_rig(binary)
+    bomb = tmp_path / "bomb.yaml"
+    rows = ["a: &a [1,1,1,1,1,1,1,1,1,1]"] + [f"{c}: &{c} [{', '.join([f'*{p}'] * 10)}]"
+                                               for p, c in zip("abcde", "bcdef")]
+    bomb.write_text("\n".join(rows) + "\n")
+    with pytest.raises(RigError, match=r"bomb.yaml: \(top level\): too large: .*a rig file holds"):
+        load_rig(bomb)
+
+
+@pytest.mark.parametrize("axis, value", [(0, -1e12), (2, 11.0)])
+def test_a_workspace_beyond_any_arm_s_reach_is_refused(write_rig, axis, value):
+    low = list(REAL["workspace"]["low"])
+    low[axis] = value
+    with pytest.raises(RigError, match=r"workspace: .*within 10 m of the arm's base"):
+        load_rig(write_rig({**REAL, "workspace": {"low": low, "high": [20.0, 0.3, 20.0] if value > 0 else
+                                                   REAL["workspace"]["high"]}}))
+
+
+def test_opening_a_real_rig_without_its_libraries_names_the_rig_file(write_rig, monkeypatch):
+    import soundact.robot.audio as audio_module
+    from soundact.robot.loop import open_rig
+
+    class NoLibrary:
+        def __init__(self):
+            raise RigError("audio capture needs sounddevice and PortAudio (No module named 'sounddevice')")
+
+    monkeypatch.setattr(audio_module, "SoundDeviceBackend", NoLibrary)
+    path = write_rig(REAL)
+    with pytest.raises(RigError, match=rf"^{path}: audio capture needs sounddevice"):
+        open_rig(load_rig(path), control_rate=20.0)

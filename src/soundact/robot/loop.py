@@ -63,9 +63,14 @@ def open_rig(rig, *, control_rate: float, image_size: int = 224, clock=None, aud
         from .camera import open_camera
 
         clock = clock or RealClock()
-        audio = open_audio(rig.audio, backend=audio_backend, clock=clock.now, where=where)
-        camera = open_camera(rig.camera, clock=clock.now, where=where)
-        arm, sim = open_arm(rig.arm, where=where), None
+        try:
+            audio = open_audio(rig.audio, backend=audio_backend, clock=clock.now, where=where)
+            camera = open_camera(rig.camera, clock=clock.now, where=where)
+            arm, sim = open_arm(rig.arm, where=where), None
+        except RigError as exc:  # every refusal names the rig file (a missing library does not know it)
+            if str(exc).startswith(where):
+                raise
+            raise RigError(f"{where}: {exc}") from None
     safe = SafeArm(arm, low, high, control_rate=control_rate, max_speed=lim.max_speed,
                    max_axis_speed=lim.max_axis_speed, max_rotation_speed=lim.max_rotation_speed,
                    on_limit=lim.on_limit, where=where)

@@ -90,14 +90,17 @@ class ArmConfig(_Strict):
     acceleration: float = Field(1.2, gt=0, le=20, description="ur: moveL acceleration, m/s^2")
 
 
+MAX_REACH_M = 10.0  # metres from the arm's base: beyond any arm's reach, so a coordinate past it is a typo
+
+
 class Workspace(_Strict):
     low: tuple[float, float, float]
     high: tuple[float, float, float]
 
     @model_validator(mode="after")
     def _ordered(self):
-        if not all(math.isfinite(v) for v in (*self.low, *self.high)):
-            raise ValueError("low and high must be finite")
+        if not all(math.isfinite(v) and abs(v) <= MAX_REACH_M for v in (*self.low, *self.high)):
+            raise ValueError(f"low and high must be finite, within {MAX_REACH_M:g} m of the arm's base")
         if not all(lo < hi for lo, hi in zip(self.low, self.high)):
             raise ValueError(f"low must be below high on every axis, got low {list(self.low)} high {list(self.high)}")
         return self
@@ -184,7 +187,7 @@ def parse_rig(data, where: str = "rig") -> Rig:
         raise RigError(f"{where}: a rig file must be a mapping with 'kind: real' or 'kind: sim', got {type(data).__name__}")
     kind = data.get("kind", "real")
     models: dict[str, type[RealRig] | type[SimRig]] = {"real": RealRig, "sim": SimRig}
-    model = models.get(kind)
+    model = models.get(kind) if isinstance(kind, str) else None
     if model is None:
         raise RigError(f"{where}: kind: expected 'real' or 'sim', got {kind!r}")
     try:
@@ -202,9 +205,18 @@ def load_rig(path) -> Rig:
     if not p.is_file():
         raise RigError(f"{p}: no such rig file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise RigError(f"{p}: not a text file (not UTF-8: {exc})") from None
     except yaml.YAMLError as exc:
         raise RigError(f"{p}: not valid YAML: {exc}") from None
+    from ..specs.models import SpecError, check_structure
+
+    try:  # the spec files' limits: a rig is as small, and an alias bomb would expand in every message
+        check_structure(data, str(p))
+    except SpecError as exc:
+        path, msg = exc.problems[0]
+        raise RigError(f"{p}: {path or '(top level)'}: {msg.replace('a spec', 'a rig file')}") from None
     return parse_rig(data, str(p))
 
 
