@@ -31,8 +31,49 @@ STATE_FILE = "train_state.pt"
 FORMAT = "soundact-policy/1"
 
 
+# metadata key of the weights' digests (JSON, tensor name -> hex): a flipped byte inside a weight reads as another
+# plausible number, which no other check sees (safetensors keeps no checksum). Files written before it have none.
+DIGEST_KEY = "weights_blake2b"
+
+
 class CheckpointError(SoundactError, ValueError):
     """A checkpoint or training state that cannot be used; the message names the file and what is wrong."""
+
+
+def weights_digests(tensors: dict[str, torch.Tensor]) -> dict[str, str]:
+    """BLAKE2b (16 bytes) of each tensor: its dtype, shape and bytes."""
+    import hashlib
+
+    out = {}
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        h = hashlib.blake2b(digest_size=16)
+        h.update(f"{t.dtype}|{list(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        out[name] = h.hexdigest()
+    return out
+
+
+def _check_digests(tensors: dict[str, torch.Tensor], meta: dict[str, str], where: str) -> None:
+    raw = meta.get(DIGEST_KEY)
+    if raw is None:
+        return
+    try:
+        want = json.loads(raw)
+    except (json.JSONDecodeError, RecursionError):
+        want = None
+    if not isinstance(want, dict):
+        raise CheckpointError(f"{where}: its {DIGEST_KEY} metadata is not a JSON object of digests")
+    have = weights_digests({k: t for k, t in tensors.items() if k in want})
+    changed = [k for k in have if have[k] != want[k]]
+    if changed:
+        shown = ", ".join(repr(k) for k in changed[:3]) + (" ..." if len(changed) > 3 else "")
+        raise CheckpointError(
+            f"{where}: {len(changed)} weight tensor(s) do not match the digests written with them ({shown}): "
+            "their dtype, shape or bytes changed after the file was saved (a damaged or edited file). Use the "
+            "run's train_state.pt or a copy; a policy changed on purpose is saved with "
+            "soundact.checkpoint.save_policy, which writes new digests"
+        )
 
 
 def _temp_name(path: Path, pid: int | str) -> Path:
@@ -65,7 +106,8 @@ def save_policy(path: str | Path, policy: SoundActPolicy, extra: dict[str, Any] 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
-    meta = {"format": FORMAT, "spec": dump_spec(policy.spec), "extra": json.dumps(extra or {})}
+    meta = {"format": FORMAT, "spec": dump_spec(policy.spec), "extra": json.dumps(extra or {}),
+            DIGEST_KEY: json.dumps(weights_digests(tensors))}
     _atomic(path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
     return path
 
@@ -111,6 +153,7 @@ def read_policy_file(path: str | Path) -> tuple[PolicySpec, dict[str, torch.Tens
         raise CheckpointError(f"{where}: its embedded spec is not a valid spec here:\n{exc}") from None
     _check_finite(tensors, where)
     _check_normaliser_ranges(tensors, where)
+    _check_digests(tensors, meta, where)
     try:
         extra = json.loads(meta.get("extra", "{}"))
     except (json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested deeper than json can read

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 from safetensors.torch import load_file, save_file
 
@@ -157,3 +157,37 @@ def test_a_tensor_of_another_kind_of_dtype_is_refused(good, tmp_path):
     path.write_bytes(_join(header, body))
     err = refused(lambda: load_policy(path), "an F32 tensor relabelled I32", CheckpointError)
     assert name in str(err) and "dtype" in str(err)
+
+
+# -- the weights' digests (found missing by the fault round: a flipped byte inside a weight loaded silently) ------
+@given(data=st.data())
+@fuzz(25)
+def test_any_changed_byte_inside_a_weight_is_refused_naming_the_tensor(good, tmp_path_factory, data):
+    header, body = _split(good.read_bytes())
+    names = sorted(k for k in header if k != "__metadata__")
+    name = data.draw(st.sampled_from(names))
+    lo, hi = header[name]["data_offsets"]
+    assume(hi > lo)
+    at = data.draw(st.integers(lo, hi - 1))
+    flip = data.draw(st.integers(1, 255))
+    changed = bytearray(body)
+    changed[at] ^= flip
+    path = tmp_path_factory.mktemp("flip") / "model.safetensors"
+    path.write_bytes(_join(header, bytes(changed)))
+    err = refused(lambda: load_policy(path), f"a byte of {name} flipped", CheckpointError)
+    # a flip that makes the value non-finite, or the normaliser's range absurd, is refused by those checks first
+    assert repr(name) in str(err) or "non-finite" in str(err) or "normaliser range" in str(err), str(err)
+
+
+def test_a_checkpoint_from_before_the_digests_loads_and_a_resave_writes_them(good, tmp_path):
+    from soundact.checkpoint import DIGEST_KEY
+
+    header, body = _split(good.read_bytes())
+    assert DIGEST_KEY in header["__metadata__"]
+    del header["__metadata__"][DIGEST_KEY]
+    old = tmp_path / "old.safetensors"
+    old.write_bytes(_join(header, body))
+    policy = load_policy(old)
+    again = save_policy(tmp_path / "again.safetensors", policy)
+    assert DIGEST_KEY in _split(again.read_bytes())[0]["__metadata__"]
+    load_policy(again)
