@@ -136,10 +136,19 @@ class SoundActPolicy(nn.Module):
             expected["image"] = (o.n_obs_steps, 3, o.image_size, o.image_size)
         if self.audio is not None:
             expected["audio"] = (o.audio_channels, o.audio_samples)
+        batch: tuple[str, int] | None = None
         for key, shape in expected.items():
             if key not in obs:
                 raise ObservationError(f"observation has no {key!r} (it has: {', '.join(sorted(obs))})")
             x = obs[key]
+            if not isinstance(x, torch.Tensor):
+                raise ObservationError(f"observation {key!r}: expected a torch.Tensor, got {type(x).__name__}")
+            if x.dim() and batch is not None and x.shape[0] != batch[1]:
+                raise ObservationError(
+                    f"observation {key!r}: batch of {x.shape[0]}, but {batch[0]!r} has a batch of {batch[1]}"
+                )
+            if x.dim() and batch is None:
+                batch = (key, int(x.shape[0]))
             if x.dim() != len(shape) + 1 or tuple(x.shape[1:]) != shape:
                 what = {"audio": f"[batch, channels={shape[0]}, samples={shape[1]} ({o.audio_seconds} s at "
                                  f"{o.audio_rate} Hz)]"}.get(key, f"[batch, {', '.join(map(str, shape))}]")
@@ -273,6 +282,8 @@ class SoundActPolicy(nn.Module):
     def set_inference_steps(self, steps: int) -> None:
         """Sample the head in ``steps`` steps from now on (a diffusion or flow head; checked against its params'
         rules, e.g. at most the diffusion head's training timesteps). The checkpoint's spec is left as it was."""
+        if isinstance(steps, bool) or not isinstance(steps, int):
+            raise PolicyConfigError(f"inference steps must be an int, got {steps!r}")
         params = getattr(self.head, "params", None)
         if params is None or "num_inference_steps" not in type(params).model_fields:
             raise PolicyConfigError(f"the {self.spec.head.name} head has no inference step count to set")

@@ -202,3 +202,68 @@ def test_only_the_steps_that_will_run_are_judged(make_policy, make_obs):
         assert np.isfinite(runner.select_action(make_obs(step))).all()
     with pytest.raises(UnsafeActionError, match=r"step 15 predicts"):
         PolicyRunner(policy, n_action_steps=16).select_action(make_obs(0))
+
+
+# -- found by the fault round (bench/fault_round.py) ----------------------------------------------------------
+@pytest.mark.parametrize("value", [1e30, -3e7])
+def test_a_state_beyond_any_unit_is_refused_and_changes_nothing(make_policy, make_obs, value):
+    runner = PolicyRunner(make_policy())
+    runner.select_action(make_obs(0))
+    before = _state_of(runner)
+    state = make_obs(1)["state"].copy()
+    state[2] = value
+    with pytest.raises(ObservationError, match=r"observation 'state' has a value of .*beyond \+-1e\+06"):
+        runner.select_action(_bad(make_obs(1), state=state))
+    assert _same(before, _state_of(runner))
+
+
+def test_an_audio_block_of_more_than_a_minute_is_refused(make_policy, make_obs):
+    runner = PolicyRunner(make_policy())
+    block = np.zeros((2, 48000 * 61), np.float32)
+    with pytest.raises(ObservationError, match=r"audio block of 61.0 s .*more than 60 s"):
+        runner.select_action(_bad(make_obs(0), audio=block))
+    assert runner.steps == 0
+
+
+@pytest.mark.parametrize("kwargs, match", [({"seed": -1}, "seed must be"), ({"seed": "x"}, "seed must be"),
+                                           ({"seed": 1.5}, "seed must be"), ({"device": "quantum"}, "quantum"),
+                                           ({"device": "cuda:5"}, "cuda")])
+def test_runner_settings_are_checked_before_anything_moves(make_policy, kwargs, match):
+    from soundact import SoundactError
+
+    with pytest.raises(SoundactError, match=match):
+        PolicyRunner(make_policy(), **kwargs)
+
+
+def test_a_closed_async_runner_refuses_every_step_and_reset(make_policy, make_obs):
+    from soundact.runtime.errors import RunnerClosedError
+
+    runner = AsyncPolicyRunner(make_policy(), threshold=0)
+    runner.select_action(make_obs(0))  # a chunk is queued: close() must not let its actions out
+    assert runner._actions
+    runner.close()
+    runner.close()  # closing twice is fine
+    for use in (lambda: runner.select_action(make_obs(1)), runner.reset):
+        with pytest.raises(RunnerClosedError, match="was closed"):
+            use()
+
+
+@pytest.mark.parametrize("steps", ["4", True, 2.0, None])
+def test_inference_steps_must_be_an_int(make_policy, steps):
+    from soundact.errors import PolicyConfigError
+
+    with pytest.raises(PolicyConfigError, match=r"inference steps must be an int"):
+        make_policy().set_inference_steps(steps)
+
+
+def test_predict_action_chunk_refuses_arrays_and_mismatched_batches(make_policy):
+    policy = make_policy()
+    o = policy.spec.observation
+    batch = {"image": torch.zeros(1, o.n_obs_steps, 3, o.image_size, o.image_size),
+             "state": torch.zeros(1, o.n_obs_steps, o.state_dim),
+             "audio": torch.zeros(1, o.audio_channels, o.audio_samples)}
+    with pytest.raises(ObservationError, match=r"observation 'state': expected a torch.Tensor, got ndarray"):
+        policy.predict_action_chunk({**batch, "state": batch["state"].numpy()})
+    with pytest.raises(ObservationError, match=r"batch of 2, but 'state' has a batch of 1"):
+        policy.predict_action_chunk({**batch, "image": batch["image"].repeat(2, 1, 1, 1, 1)})
+    assert policy.predict_action_chunk(batch).shape == (1, policy.spec.action.horizon, policy.spec.action.dim)

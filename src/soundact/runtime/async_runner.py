@@ -136,6 +136,8 @@ class AsyncPolicyRunner(PolicyRunner):
                 pass
 
     def reset(self, privileged: dict | None = None) -> None:
+        if getattr(self, "_closed", False):
+            raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         self._drain()
         super().reset(privileged)
         self._plan_tail = np.zeros((0, self.action_spec.dim), np.float32)  # the current chunk's plan beyond the queue
@@ -146,6 +148,7 @@ class AsyncPolicyRunner(PolicyRunner):
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
+        self._closed = True  # its queue too: an action from before close() must not reach an arm after it
 
     def __enter__(self):
         return self
@@ -232,6 +235,8 @@ class AsyncPolicyRunner(PolicyRunner):
 
     def select_action(self, obs: dict, audio_rate: int | None = None) -> np.ndarray:
         """Take this step's observation -> one action, without waiting for the policy unless the queue is empty."""
+        if getattr(self, "_closed", False):
+            raise RunnerClosedError("AsyncPolicyRunner was closed; build a new one")
         self._push(obs, audio_rate)
         step = self.steps - 1
         if self._ready(step):

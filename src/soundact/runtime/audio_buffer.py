@@ -28,6 +28,8 @@ _PCM_SCALE = {np.dtype(np.int8): (0.0, 128.0), np.dtype(np.int16): (0.0, 32768.0
               np.dtype(np.int32): (0.0, 2147483648.0), np.dtype(np.uint8): (128.0, 128.0)}
 # full scale is 1.0; a little headroom is allowed (some interfaces overshoot), beyond it the stream is not normalised
 MAX_ABS_FLOAT = 1.5
+# a step's block beyond this (s) is a stream that was not read step by step, not a late step
+MAX_BLOCK_SECONDS = 60
 
 
 def _positive_number(name: str, value, *, whole: bool = False) -> float:
@@ -111,6 +113,12 @@ class StereoRingBuffer:
             )
         if x.shape[1] == 0:
             raise AudioInputError(f"audio block is empty (shape {list(x.shape)}); pass at least one sample")
+        if x.shape[1] > MAX_BLOCK_SECONDS * self.input_rate:
+            raise AudioInputError(
+                f"audio block of {x.shape[1] / self.input_rate:.1f} s ({x.shape[1]} samples at {self.input_rate} Hz): "
+                f"a step's block is what was recorded since the last step, and more than {MAX_BLOCK_SECONDS} s of it "
+                "means the stream was not read step by step (reset() and start the episode again)"
+            )
         if kind in "iu":
             if x.dtype not in _PCM_SCALE:
                 raise AudioInputError(

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from ..data.checks import VALUE_LIMIT
 from ..data.images import to_policy_images
 from .audio_buffer import StereoRingBuffer, check_sample_rate
 from .errors import ObservationError, RunnerConfigError, UnsafeActionError
@@ -95,7 +96,13 @@ class PolicyRunner:
         seed: int | None = 0,
         autocast_bf16: bool = False,
     ):
+        from ..devices import usable_device
+
         spec = policy.spec
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or not 0 <= seed < 2**63):
+            raise RunnerConfigError(f"seed must be None or an int in [0, 2**63), got {seed!r}")
+        device = usable_device(str(device))  # a device this process cannot use: said before anything moves
         self.policy = policy.to(device).eval()
         self.device = torch.device(device)
         self.obs_spec, self.action_spec = spec.observation, spec.action
@@ -163,6 +170,11 @@ class PolicyRunner:
             raise ObservationError(f"observation 'state': expected [{d}], got {list(state.shape)}")
         if not np.isfinite(state).all():
             raise ObservationError(f"observation 'state' contains NaN or Inf values: {state.tolist()}")
+        if np.abs(state).max(initial=0.0) > VALUE_LIMIT:
+            raise ObservationError(
+                f"observation 'state' has a value of {float(np.abs(state).max()):.3g}, beyond +-{VALUE_LIMIT:g} of any "
+                f"unit a dataset may hold (metres, radians, widths): {state.tolist()}"
+            )
         if self.memory is not None and self._states:
             jump = float(np.linalg.norm(state[:3] - self._states[-1][:3]))
             if jump > MAX_POSE_JUMP:
