@@ -129,6 +129,10 @@ def _load(path: Path) -> Callable[[], object]:
     return call
 
 
+def _cli(*argv) -> Callable[[], object]:
+    return lambda: cli(*argv)
+
+
 def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Path], count: int) -> list[Case]:
     out: list[Case] = []
     trained = TrainedRun(pristine, new_dir())
@@ -147,10 +151,9 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
         if route == "api":
             call = _load(path)
         elif route == "eval":
-            call = (lambda path=path, folder=folder: cli("eval", path, "--episodes", "1", "--device", "cpu",
-                                                         "--out", folder / "eval"))
+            call = _cli("eval", path, "--episodes", "1", "--device", "cpu", "--out", folder / "eval")
         else:
-            call = lambda path=path: cli("run", path, "--rig", sim_rig, "--device", "cpu")  # noqa: E731
+            call = _cli("run", path, "--rig", sim_rig, "--device", "cpu")
         out.append(Case("checkpoints", f"{what} via {route}", call, names, watch=(path,)))
     # files that are not checkpoints
     folder = new_dir()
