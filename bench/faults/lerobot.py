@@ -74,7 +74,7 @@ def _damage(rng: np.random.Generator, root: Path, kind: str) -> tuple[str, tuple
     if kind == "feature gone":
         key = ["observation.state", "action", "observation.images.wrist"][int(rng.integers(0, 3))]
         _info(root, lambda d: d["features"].pop(key))
-        return f"info.json features: {key} removed", (key,)
+        return f"info.json features: {key} removed", (key,) if "images" not in key else ("image",)
     if kind == "feature shape":
         key = ["observation.state", "action"][int(rng.integers(0, 2))]
         shape = [[7], [0], [2, 2], "4"][int(rng.integers(0, 4))]

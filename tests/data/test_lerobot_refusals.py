@@ -51,6 +51,17 @@ def _nan_state(values):
     values[14] = [float("nan")] + list(values[14][1:])
 
 
+def _huge_action(values):
+    values[3] = [values[3][0], 1e30, values[3][2]]
+
+
+def _truncate_wav(path):
+    from soundact.data.bridges.wav import read_wav, write_wav
+
+    rate, audio = read_wav(path, "test")
+    write_wav(path, audio[:, : audio.shape[1] // 3], rate)
+
+
 DAMAGES = {
     "a shape that is not a list": (lambda r: _info(r, lambda d: d["features"]["observation.state"].__setitem__(
         "shape", "4")), r"features\['observation.state'\] shape must be a list of positive integers, got '4'"),
@@ -66,7 +77,17 @@ DAMAGES = {
         lambda r: _episodes(r, lambda t: _set(t, "dataset_from_index", lambda v: v.__setitem__(0, v[0] + 5))),
         r"episode 0: dataset_from_index 5 to dataset_to_index 12 does not span its length 12"),
     "a NaN state": (lambda r: _frames(r, lambda t: _set(t, "observation.state", _nan_state)),
-                    r"column 'observation.state' \(the state\) of episode 1 has a non-finite value nan at frame 2"),
+                    r"column 'observation.state' \(the state\) of episode 1 has the value nan at frame 2, entry 0: not "
+                    r"finite"),
+    "an absurd action": (lambda r: _frames(r, lambda t: _set(t, "action", _huge_action)),
+                         r"column 'action' \(the action\) of episode 0 has the value 1e\+30 at frame 3, entry 1"),
+    "the audio index column gone": (lambda r: _frames(r, lambda t: t.drop_columns(["audio_index"])),
+                                    r"no column 'audio_index', which info.json's audio.index_column names"),
+    "channels disagreeing with the WAVs": (lambda r: _info(r, lambda d: d["audio"].__setitem__("channels", 3)),
+                                           r"has 2 channels, info.json's audio.channels says 3"),
+    "a truncated WAV": (lambda r: _truncate_wav(r / "audio/episode_000002.wav"),
+                        r"episode 2: audio file .*episode_000002.wav has \d+ samples, but the frame table's "
+                        r"audio_index at frame \d+ is"),
     "a timestamp going back": (
         lambda r: _frames(r, lambda t: _set(t, "timestamp", lambda v: v.__setitem__(18, v[17] - 1.0))),
         r"column 'timestamp' of episode 1 must be finite and increase frame by frame; it goes from 0.2500 s at "
@@ -102,3 +123,22 @@ def test_an_unknown_pixel_format_is_refused_and_writes_nothing(tmp_path, capsys)
     assert "pix_fmt 'nonsense' cannot be used" in err and not (tmp_path / "lr").exists()
     code, _, _ = run_cli(["data", "export-lerobot", str(store.path), str(tmp_path / "lr")], capsys)
     assert code == 0  # the same export with the default pixel format works
+
+
+def test_an_import_that_breaks_a_store_rule_leaves_the_user_s_store_whole(exported, tmp_path, capsys):
+    """The staged store is verified before it replaces anything: silent WAVs (which no column check sees) must
+    not replace the user's store, even with --overwrite."""
+    from fuzz.fuzz_common import snapshot
+    from soundact.data.bridges.wav import read_wav, write_wav
+
+    root = tmp_path / "lr"
+    shutil.copytree(exported, root)
+    wav = root / "audio/episode_000001.wav"
+    rate, audio = read_wav(wav, "test")
+    write_wav(wav, 0 * audio, rate)
+    mine = synthetic_store(tmp_path / "mine.zarr", episodes=2, steps=12, seed=4).path
+    before = snapshot(mine)
+    err = assert_cli_refused(["data", "import-lerobot", str(root), "--out", str(mine), "--overwrite"], capsys, "data")
+    assert "breaks a rule of the store's format, so nothing was written" in err and "all zeros" in err
+    assert snapshot(mine) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lr", "mine.zarr"]  # no staged leftovers

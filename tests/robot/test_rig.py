@@ -201,3 +201,11 @@ def test_opening_a_real_rig_without_its_libraries_names_the_rig_file(write_rig, 
     path = write_rig(REAL)
     with pytest.raises(RigError, match=rf"^{path}: audio capture needs sounddevice"):
         open_rig(load_rig(path), control_rate=20.0)
+
+
+@pytest.mark.parametrize("audio", [
+    {"kind": "two_devices", "left": {"device": "L"}, "right": {"device": "R", "channel": 10**12}},
+    {"kind": "interface", "device": "UMC", "channels": [1, 10**6]}])
+def test_an_input_number_beyond_any_device_is_refused(audio):
+    with pytest.raises(RigError, match=r"audio\..*(less than or equal to 256|numbered from 1 to 256)"):
+        parse_rig({**REAL, "audio": audio})

@@ -37,6 +37,9 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+MAX_INPUTS = 256  # inputs of one audio device: more than any interface has (a larger number is a typo)
+
+
 class InterfaceAudio(_Strict):
     """Two inputs of one multichannel interface (one clock): e.g. two condenser mics into a UMC404HD."""
 
@@ -49,14 +52,14 @@ class InterfaceAudio(_Strict):
     @field_validator("channels")
     @classmethod
     def _distinct(cls, v):
-        if min(v) < 1 or v[0] == v[1]:
-            raise ValueError(f"two different inputs numbered from 1, got {list(v)}")
+        if min(v) < 1 or max(v) > MAX_INPUTS or v[0] == v[1]:
+            raise ValueError(f"two different inputs numbered from 1 to {MAX_INPUTS}, got {list(v)}")
         return v
 
 
 class Mic(_Strict):
     device: int | str
-    channel: int = Field(1, ge=1, description="input (1-based) of this device")
+    channel: int = Field(1, ge=1, le=MAX_INPUTS, description="input (1-based) of this device")
     offset_s: float = Field(0.0, ge=-1, le=1, description="extra lag of this mic's stamps (s), measured with the clap test")
 
 

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ....staging import recover
+from ...checks import VALUE_LIMIT
 from ...store import DatasetError, EpisodeStore
 from .. import BridgeError, staged_folder
 from ..wav import read_wav
@@ -96,6 +97,11 @@ def import_lerobot(
                 raise BridgeError(str(exc).replace(f"{tmp}: ", f"{ds.root}: ")) from None
         if store is None:
             raise BridgeError(f"{ds.root}: the dataset has no episodes")
+        try:  # every rule of the format, before the new store replaces anything of the user's
+            EpisodeStore.open(tmp).verify()
+        except DatasetError as exc:
+            raise BridgeError(f"{ds.root}: the imported data breaks a rule of the store's format, so nothing was "
+                              f"written: {str(exc).replace(f'{tmp}: ', '')}") from None
     return EpisodeStore.open(out)
 
 
@@ -228,6 +234,10 @@ def _check_wav(store: EpisodeStore, audio: _Audio, i: int, rate: int, sound: np.
         raise BridgeError(
             f"{where}: audio file {path} has {sound.shape[0]} channels, the earlier ones {store.audio_channels}"
         )
+    said = audio.ours.get("channels") if audio.ours is not None else None
+    if said is not None and sound.shape[0] != said:
+        raise BridgeError(f"{where}: audio file {path} has {sound.shape[0]} channels, info.json's audio.channels "
+                          f"says {said}")
 
 
 def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate: int,
@@ -250,8 +260,17 @@ def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate
             f"episode {i}: feature {f.image_key!r} frames are {images.shape[1]}x{images.shape[2]} (HxW), "
             f"info.json's shape says {h}x{w}"
         )
-    if audio.use_index_column and AUDIO_INDEX in rows.column_names:
+    if audio.use_index_column:
+        if AUDIO_INDEX not in rows.column_names:
+            raise BridgeError(f"{path}: no column {AUDIO_INDEX!r}, which info.json's audio.index_column names (give "
+                              "--audio-offset to compute the indices from the timestamps instead)")
         audio_index = ds.column(path, rows, AUDIO_INDEX, 1)[:, 0].astype(np.int64)
+        if audio_index.size and not 0 <= audio_index.min() <= audio_index.max() <= sound.shape[1]:
+            k = int(np.argmax((audio_index < 0) | (audio_index > sound.shape[1])))
+            raise BridgeError(
+                f"episode {i}: audio file {audio.files[i]} has {sound.shape[1]} samples, but the frame table's "
+                f"{AUDIO_INDEX} at frame {k} is {int(audio_index[k])} (the file is truncated, or not this episode's)"
+            )
     else:
         # the first sample at or after each frame's time (what step t has heard ends there)
         audio_index = np.clip(np.ceil((ts - audio.offset_s) * rate - 1e-6), 0, sound.shape[1]).astype(np.int64)
@@ -261,11 +280,12 @@ def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate
     values = {}
     for role, key in (("state", f.state_key), ("action", f.action_key)):
         values[role] = ds.column(path, rows, key, f.dims[role]).astype(np.float32)
-        bad = np.argwhere(~np.isfinite(values[role]))
+        bad = np.argwhere(~np.isfinite(values[role]) | (np.abs(values[role]) > VALUE_LIMIT))
         if bad.size:
             k, d = (int(x) for x in bad[0])
-            raise BridgeError(f"{path}: column {key!r} (the {role}) of episode {i} has a non-finite value "
-                              f"{values[role][k, d]} at frame {k}, entry {d}")
+            raise BridgeError(f"{path}: column {key!r} (the {role}) of episode {i} has the value "
+                              f"{float(values[role][k, d]):.6g} at frame {k}, entry {d}: not finite, or beyond the store's "
+                              f"limit of +-{VALUE_LIMIT:g}")
     return {"image": images, **values, "timestamp": ts, "audio": sound, "audio_index": audio_index, "info": info}
 
 
