@@ -11,7 +11,7 @@ says what a good answer is:
 
 The outcome, worst first (one per case):
 
-- ``lost``: a file the user had (``watch``) changed or vanished;
+- ``lost``: a file the user had (``watch``) changed or vanished (new files beside it are not a loss);
 - ``traceback``: any other exception, a hang, or a CLI exit that is neither 0 nor a one-line error;
 - ``silent``: a refusal was due and the call returned, or an accepted call's result is wrong;
 - ``misleading``: refused, but the message does not name what it must;
@@ -145,9 +145,10 @@ def run_case(case: Case) -> Result:
     if message is None and crash is None:
         message, crash = _refusal_of(result)
     after = snapshot(case.watch)
-    if before != after:
-        changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
-        return Result(case, "lost", f"changed: {changed[:4]}", seconds)
+    # lost: a file the user had changed or vanished (files added beside theirs are not a loss)
+    changed = sorted(k for k, h in before.items() if after.get(k) != h)
+    if changed:
+        return Result(case, "lost", f"changed or removed: {changed[:4]}", seconds)
     if crash is not None:
         return Result(case, "traceback", crash, seconds)
     if case.expect == "refuse":

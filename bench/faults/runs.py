@@ -194,13 +194,23 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
         data = pristine.copy("small", folder)
         target = folder / "mine"
         target.mkdir()
-        names = list(rng.choice(["spec.yaml", "metrics.csv", "notes.txt", "loss.png", "model.safetensors",
-                                 "run.json"], size=int(rng.integers(1, 4)), replace=False))
+        # at least one name a run writes (a folder with only other files is trained into, leaving them alone)
+        names = list(rng.choice(["spec.yaml", "metrics.csv", "loss.png", "model.safetensors", "run.json"],
+                                size=int(rng.integers(1, 3)), replace=False))
+        names += ["notes.txt"] if rng.random() < 0.5 else []
         for n in names:
             (target / n).write_text(f"the user's own {n}\n")
         extra = ("--overwrite",) if i % 2 else ()
         out.append(Case("runs", f"train --out a folder of the user's ({', '.join(names)}) {' '.join(extra)}",
                         _train(SPEC, data, target, "--max-steps", "1", *extra), ("mine",), watch=(target,)))
+    folder = new_dir()
+    data = pristine.copy("small", folder)
+    beside = folder / "mine"
+    beside.mkdir()
+    (beside / "notes.txt").write_text("the user's own notes\n")
+    out.append(Case("runs", "train --out a folder holding only the user's notes.txt (valid: trained beside it)",
+                    _train(SPEC, data, beside, "--max-steps", "1"), expect="accept",
+                    check=lambda r, beside=beside: _trained_beside(r, beside), watch=(beside,)))
     folder = new_dir()
     spec_copy = folder / "spec.yaml"
     shutil.copy(SPEC, spec_copy)
@@ -243,6 +253,11 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
         out.append(Case("runs", f"kill -9 during training (draw {k}), then resume", _straight_vs_killed(root, k),
                         expect="accept", check=_identical))
     return out
+
+
+def _trained_beside(result, folder: Path) -> None:
+    assert result.code == 0, result.err[-500:]
+    assert (folder / "model.safetensors").is_file() and (folder / "notes.txt").read_text() == "the user's own notes\n"
 
 
 def _write(path: Path, text: str) -> Path:

@@ -85,6 +85,9 @@ DAMAGES = {
                                     r"no column 'audio_index', which info.json's audio.index_column names"),
     "channels disagreeing with the WAVs": (lambda r: _info(r, lambda d: d["audio"].__setitem__("channels", 3)),
                                            r"has 2 channels, info.json's audio.channels says 3"),
+    "a sample format that is not WAV's": (
+        lambda r: _info(r, lambda d: d["audio"].__setitem__("sample_format", "mp3")),
+        r"audio.sample_format must be one of \['float32', 'int16'\], got 'mp3'"),
     "a truncated WAV": (lambda r: _truncate_wav(r / "audio/episode_000002.wav"),
                         r"episode 2: audio file .*episode_000002.wav has \d+ samples, but the frame table's "
                         r"audio_index at frame \d+ is"),

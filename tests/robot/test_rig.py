@@ -209,3 +209,9 @@ def test_opening_a_real_rig_without_its_libraries_names_the_rig_file(write_rig, 
 def test_an_input_number_beyond_any_device_is_refused(audio):
     with pytest.raises(RigError, match=r"audio\..*(less than or equal to 256|numbered from 1 to 256)"):
         parse_rig({**REAL, "audio": audio})
+
+
+@pytest.mark.parametrize("size", [[224, -10**12], [10**12, 224], [0, 224], [224, 224, 3]])
+def test_a_sync_image_size_outside_any_camera_is_refused(size):
+    with pytest.raises(SoundactError, match=r"sync.*image_size"):
+        parse_rig({**REAL, "sync": {**REAL["sync"], "image_size": size}})

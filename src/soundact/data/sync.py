@@ -106,6 +106,11 @@ class SyncConfig:
         if self.audio_rate is not None:
             number("audio_rate", self.audio_rate, 1000, 768000)
         number("audio_pre_roll", self.audio_pre_roll, 0, 60)
+        if self.image_size is not None:
+            size = tuple(self.image_size)
+            if len(size) != 2 or not all(type(v) is int and 1 <= v <= 4096 for v in size):
+                raise SyncError(f"SyncConfig.image_size must be (height, width), each a whole number of pixels in "
+                                f"[1, 4096], got {self.image_size!r}")
 
 
 @dataclass

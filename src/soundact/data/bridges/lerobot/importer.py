@@ -147,6 +147,9 @@ def _export_audio_entry(ds: LeRobotFolder) -> dict | None:
     for key in ("index_column", "time_column"):
         if ours.get(key) is not None and (not isinstance(ours[key], str) or ours[key] not in ds.features):
             raise BridgeError(f"{where}.{key} must name one of the features, got {ours[key]!r}")
+    for key, allowed in (("sample_format", ("float32", "int16")), ("format", ("wav",))):
+        if ours.get(key) is not None and ours[key] not in allowed:
+            raise BridgeError(f"{where}.{key} must be one of {list(allowed)}, got {ours[key]!r}")
     rate = ours.get("sample_rate")
     if rate is not None and (type(rate) is not int or not 1000 <= rate <= 768000):
         raise BridgeError(f"{where}.sample_rate must be a whole number of Hz in 1000..768000, got {rate!r}")
