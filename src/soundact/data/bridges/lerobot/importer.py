@@ -263,10 +263,7 @@ def _episode_arrays(ds: LeRobotFolder, i: int, f: _Features, audio: _Audio, rate
             f"episode {i}: feature {f.image_key!r} frames are {images.shape[1]}x{images.shape[2]} (HxW), "
             f"info.json's shape says {h}x{w}"
         )
-    if audio.use_index_column:
-        if AUDIO_INDEX not in rows.column_names:
-            raise BridgeError(f"{path}: no column {AUDIO_INDEX!r}, which info.json's audio.index_column names (give "
-                              "--audio-offset to compute the indices from the timestamps instead)")
+    if audio.use_index_column:  # (info.json lists the column, so the frame table has it: the reader checks)
         audio_index = ds.column(path, rows, AUDIO_INDEX, 1)[:, 0].astype(np.int64)
         if audio_index.size and not 0 <= audio_index.min() <= audio_index.max() <= sound.shape[1]:
             k = int(np.argmax((audio_index < 0) | (audio_index > sound.shape[1])))

@@ -14,6 +14,9 @@ from .. import BridgeError
 from .v3_layout import CODEBASE_VERSION, pyarrow_modules
 
 
+MAX_FPS = 1000  # the store's own limit on the control rate
+
+
 class LeRobotFolder:
     """A LeRobot v3.0 dataset folder, read with pyarrow: its info, tasks and episode rows, and each episode's frames.
 
@@ -44,8 +47,9 @@ class LeRobotFolder:
             if key not in info:
                 raise BridgeError(f"{info_path}: missing key {key!r}")
         fps = info["fps"]
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
-            raise BridgeError(f"{info_path}: fps must be a positive number, got {fps!r}")
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
+                or not 0 < fps <= MAX_FPS:
+            raise BridgeError(f"{info_path}: fps must be a number of frames per second in (0, {MAX_FPS}], got {fps!r}")
         if not isinstance(info["features"], dict):
             raise BridgeError(f"{info_path}: features must be an object, got {type(info['features']).__name__}")
         for key, ft in info["features"].items():
@@ -166,6 +170,11 @@ class LeRobotFolder:
         for col in ("episode_index", "frame_index"):
             if col not in table.column_names:
                 raise BridgeError(f"{path}: no column {col!r}")
+        # every feature info.json lists is a column, videos apart (a dropped one would be filled in silently)
+        missing = [k for k, ft in self.features.items() if ft.get("dtype") != "video" and k not in table.column_names]
+        if missing:
+            raise BridgeError(f"{path}: no column for the feature(s) {', '.join(map(repr, missing))} that "
+                              f"{self.info_path} lists")
         rows = table.filter(pc.equal(table.column("episode_index"), i))
         rows = rows.take(pc.sort_indices(rows.column("frame_index")))
         if rows.num_rows != int(ep["length"]):
