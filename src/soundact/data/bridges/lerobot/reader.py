@@ -13,7 +13,6 @@ import numpy as np
 from .. import BridgeError
 from .v3_layout import CODEBASE_VERSION, pyarrow_modules
 
-
 MAX_FPS = 1000  # the store's own limit on the control rate
 
 
