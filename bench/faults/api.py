@@ -61,7 +61,9 @@ def _bad_observations(rng: np.random.Generator, spec) -> list[tuple[str, Callabl
         ("image empty", lambda o: {**o, "image": np.zeros((0, size, 3), np.uint8)}, "image"),
         ("image channels first", lambda o: {**o, "image": np.zeros((3, size, size + 1), np.uint8)}, "image"),
         ("image a string", lambda o: {**o, "image": "frame.png"}, "image"),
-        ("image huge", lambda o: {**o, "image": np.zeros((5000, 5000, 3), np.uint8)}, "image"),
+        # (any size is resized to the policy's; within an episode it must not change: the case runs warm)
+        ("image of another size than the last frame", lambda o: {**o, "image": np.zeros((size + 8, size, 3), np.uint8)},
+         "image"),
         ("no audio", lambda o: {k: v for k, v in o.items() if k != "audio"}, "audio"),
         ("audio mono", lambda o: {**o, "audio": o["audio"][:1]}, "audio"),
         ("audio 3 channels", lambda o: {**o, "audio": np.zeros((3, PER_STEP), np.float32)}, "audio"),
@@ -95,7 +97,7 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
     obs_rng = np.random.default_rng(int(rng.integers(0, 2**31)))
     # 1. observations, after 0-3 good steps: refused, and the runner unchanged
     for what, bad, name in _bad_observations(rng, spec):
-        warm = int(rng.integers(0, 4))
+        warm = int(rng.integers(1 if "last frame" in what else 0, 4))
 
         def call(bad=bad, warm=warm):
             from soundact import SoundactError

@@ -83,7 +83,7 @@ def _damage(rng: np.random.Generator, root: Path, kind: str) -> tuple[str, tuple
     if kind == "audio entry":
         field = ["sample_rate", "channels", "path", "index_column", "sample_format"][int(rng.integers(0, 5))]
         bad = {"sample_rate": [0, -1, 1e300, "48k"], "channels": [0, 3, "2"], "path": ["../../etc/{x}.wav", 7],
-               "index_column": ["no_such_column", 3], "sample_format": ["mp3", None]}[field]
+               "index_column": ["no_such_column", 3], "sample_format": ["mp3", "pcm_f64le", 16]}[field]
         v = bad[int(rng.integers(0, len(bad)))]
         _info(root, lambda d: d["audio"].__setitem__(field, v))
         return f"info.json audio.{field} = {v!r}", (field,)
