@@ -60,7 +60,16 @@ def main(argv: list[str] | None = None) -> int:
 
     import logging
 
-    logging.getLogger("soundact").setLevel(logging.ERROR)
+    logger = logging.getLogger("soundact")
+    level = logger.level
+    logger.setLevel(logging.ERROR)  # the cases' own INFO lines would bury the table (restored at the end)
+    try:
+        return _run(args)
+    finally:
+        logger.setLevel(level)
+
+
+def _run(args) -> int:
     results: list[Result] = []
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="fault-round-") as tmp:

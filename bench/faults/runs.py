@@ -249,7 +249,7 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
         out.append(Case("runs", f"resume: {what}", _train(SPEC, data, run, "--max-steps", "2"), names, watch=watch))
     # 5. kill -9 and resume: bit-identical to a straight run
     root = new_dir()
-    for k in range(3):
+    for k in range(3 if count >= 30 else 0):  # ~15 s each: a small round (the suite's) leaves them out
         out.append(Case("runs", f"kill -9 during training (draw {k}), then resume", _straight_vs_killed(root, k),
                         expect="accept", check=_identical))
     return out
