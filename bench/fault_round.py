@@ -39,13 +39,16 @@ BAD = ("lost", "traceback", "silent")
 
 
 def cpu_name() -> str:
+    """The CPU's model name, family and model (a name such as "AMD EPYC" alone covers several kinds)."""
+    fields: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    name = fields.get("model name", platform.machine())
+    return f"{name}, family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
 
 
 def main(argv: list[str] | None = None) -> int:
