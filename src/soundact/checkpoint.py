@@ -245,8 +245,32 @@ def _kind(t: torch.Tensor) -> str:
     return "bool" if t.dtype == torch.bool else "complex" if t.is_complex() else "float" if t.is_floating_point() else "int"
 
 
+STATE_DIGEST_KEY = "tensors_blake2b"  # the training state's digest of every tensor in it (train_state.pt has no checksum)
+
+
+def _state_digest(state: Any) -> str:
+    """BLAKE2b (16 bytes) of every tensor in a nested state, with its path, in the state's own order (which
+    ``torch.save`` / ``torch.load`` keep)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    stack: list[tuple[str, Any]] = [("", state)]
+    while stack:
+        where, x = stack.pop()
+        if isinstance(x, dict):
+            stack.extend((f"{where}.{k}", v) for k, v in reversed(list(x.items())) if k != STATE_DIGEST_KEY)
+        elif isinstance(x, (list, tuple)):
+            stack.extend((f"{where}.{i}", v) for i, v in reversed(list(enumerate(x))))
+        elif isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"{where}|{t.dtype}|{list(t.shape)}|".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def save_train_state(path: str | Path, state: dict[str, Any]) -> None:
     path = Path(path)
+    state = {**state, STATE_DIGEST_KEY: _state_digest(state)}
     _atomic(path, lambda tmp: torch.save(state, tmp))
 
 
@@ -269,6 +293,13 @@ def load_train_state(path: str | Path) -> dict[str, Any]:
     missing = [k for k in ("spec", "step", "model") if k not in state]
     if missing:
         raise CheckpointError(f"{where} is not a soundact training state: no {', '.join(missing)}")
+    want = state.pop(STATE_DIGEST_KEY, None)  # (a state from before the digest has none: not compared)
+    if want is not None and want != _state_digest(state):
+        raise CheckpointError(
+            f"{where}: its tensors do not match the digest written with them ({STATE_DIGEST_KEY}): a changed byte "
+            "inside a weight or the optimizer's state reads as another plausible number, and resuming from it would "
+            "not continue the run. Restore it from a copy, or train into a new --out (--overwrite starts afresh there)"
+        )
     step = state["step"]
     try:
         ok = not isinstance(step, bool) and operator.index(step) >= 0

@@ -191,3 +191,51 @@ def test_a_checkpoint_from_before_the_digests_loads_and_a_resave_writes_them(goo
     again = save_policy(tmp_path / "again.safetensors", policy)
     assert DIGEST_KEY in _split(again.read_bytes())[0]["__metadata__"]
     load_policy(again)
+
+
+def _flip_inside_a_tensor(src: Path, dest: Path, pick: int, bit: int) -> None:
+    """Flip one bit inside one of the tensor records of a torch.save zip (the zip's CRCs are not checked on load)."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as z:
+        records = [i for i in z.infolist() if "/data/" in i.filename and i.file_size >= 16]
+    info = records[pick % len(records)]
+    raw = bytearray(src.read_bytes())
+    # the local header's name and extra lengths (torch pads the local extra field to align the data)
+    name_len, extra_len = struct.unpack("<HH", raw[info.header_offset + 26: info.header_offset + 30])
+    start = info.header_offset + 30 + name_len + extra_len
+    raw[start + info.file_size // 2] ^= 1 << bit
+    dest.write_bytes(bytes(raw))
+
+
+@given(pick=st.integers(0, 10**6), bit=st.integers(0, 7))
+@fuzz(15)
+def test_a_changed_byte_inside_the_training_state_is_refused(trained_state, tmp_path_factory, pick, bit):
+    from soundact.checkpoint import load_train_state
+
+    path = tmp_path_factory.mktemp("state") / "train_state.pt"
+    _flip_inside_a_tensor(trained_state, path, pick, bit)
+    err = refused(lambda: load_train_state(path), "a bit flipped in train_state.pt", CheckpointError)
+    assert "do not match the digest" in str(err) or "non-finite" in str(err), str(err)
+
+
+def test_a_training_state_from_before_the_digest_loads(trained_state, tmp_path):
+    import torch
+
+    from soundact.checkpoint import STATE_DIGEST_KEY, load_train_state
+
+    state = torch.load(trained_state, weights_only=True)
+    assert STATE_DIGEST_KEY in state
+    del state[STATE_DIGEST_KEY]
+    torch.save(state, tmp_path / "old.pt")
+    assert load_train_state(tmp_path / "old.pt")["step"] == state["step"]
+
+
+@pytest.fixture(scope="module")
+def trained_state(tmp_path_factory):
+    from helpers import synthetic_store
+    from soundact.train.trainer import train
+
+    root = tmp_path_factory.mktemp("run")
+    train(tiny_spec("audio_only"), synthetic_store(root / "ds.zarr").path, root / "run", max_steps=1, progress=False)
+    return root / "run" / "train_state.pt"
