@@ -25,8 +25,8 @@ TINY = ("--profile", "cpu", "--profile", "tiny")
 
 BAD_FLAGS = [
     (("--max-steps", "0"), "--max-steps"), (("--max-steps", "-3"), "--max-steps"),
-    (("--max-steps", "1e3"), "--max-steps"), (("--batch-size", "0"), "batch_size"),
-    (("--batch-size", "-2"), "batch_size"), (("--batch-size", "100000"), "batch_size"),
+    (("--max-steps", "1e3"), "--max-steps"), (("--batch-size", "0"), "--batch-size"),
+    (("--batch-size", "-2"), "--batch-size"), (("--batch-size", "100000"), "batch_size"),
     (("--batch-size", "500"), "batch"), (("--epochs", "0"), "epochs"), (("--epochs", "-1"), "epochs"),
     (("--seed", "-1"), "seed"), (("--seed", "x"), "--seed"), (("--workers", "-1"), "--workers"),
     (("--workers", "100000"), "--workers"), (("--device", "cuda"), "cuda"), (("--device", "cuda:3"), "cuda"),
@@ -82,6 +82,20 @@ def _damage_run(rng, run: Path, kind: str) -> tuple[str, tuple[str, ...]]:
         t.view(-1)[0] = float("nan")
         torch.save(state, run / "train_state.pt")
         return f"train_state.pt: NaN in {key}", ("train_state.pt",)
+    if kind == "train_state byte":  # inside a tensor's record: a plausible number, which only the digest tells
+        import struct
+        import zipfile
+
+        path = run / "train_state.pt"
+        with zipfile.ZipFile(path) as z:
+            records = [i for i in z.infolist() if "/data/" in i.filename and i.file_size >= 16]
+        info = records[int(rng.integers(0, len(records)))]
+        raw = bytearray(path.read_bytes())
+        name_len, extra_len = struct.unpack("<HH", raw[info.header_offset + 26: info.header_offset + 30])
+        at = info.header_offset + 30 + name_len + extra_len + int(rng.integers(0, info.file_size))
+        raw[at] ^= 1 << int(rng.integers(0, 8))
+        path.write_bytes(bytes(raw))
+        return f"train_state.pt: a bit flipped inside {info.filename.split('/')[-1]}", ("train_state.pt",)
     if kind == "run.json":
         how = str(rng.choice(["garbage", "digest", "format", "steps"]))
         doc = json.loads((run / "run.json").read_text())
@@ -238,7 +252,8 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
     other = make_store(folder / "other.zarr", [12, 14, 12], seed=8)
     out.append(Case("runs", "resume with another dataset of the same shape",
                     _train(SPEC, other, run, "--max-steps", "2"), ("dataset",), watch=(run / "model.safetensors",)))
-    kinds = ["train_state garbage", "train_state truncated", "train_state nan", "run.json", "model gone", "spec.yaml"]
+    kinds = ["train_state garbage", "train_state truncated", "train_state nan", "train_state byte", "run.json",
+             "model gone", "spec.yaml"]
     for i in range(max(0, count - len(out) - 3)):
         kind = kinds[i % len(kinds)]
         folder = new_dir()
