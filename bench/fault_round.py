@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "tests"))  # the fuzz suite's shared helpers
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import importlib  # noqa: E402

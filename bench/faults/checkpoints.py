@@ -4,7 +4,6 @@ header's JSON, the embedded spec, the normaliser, a tensor added, dropped, renam
 
 from __future__ import annotations
 
-import json
 import pickle
 import shutil
 import struct
@@ -13,19 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fuzz.fuzz_common import join_safetensors as _join
+from fuzz.fuzz_common import split_safetensors as _split
+
 from .harness import Case, cli
 from .runs import TrainedRun
 from .stores import Pristine
-
-
-def _split(raw: bytes) -> tuple[dict, bytes]:
-    (n,) = struct.unpack("<Q", raw[:8])
-    return json.loads(raw[8: 8 + n]), raw[8 + n:]
-
-
-def _join(header: dict, body: bytes) -> bytes:
-    text = json.dumps(header).encode()
-    return struct.pack("<Q", len(text)) + text + body
 
 
 def _tensor_names(header: dict) -> list[str]:

@@ -24,13 +24,13 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
-import signal
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fuzz.fuzz_common import Hang, time_limit  # the fuzz suite's hang guard (tests/ is on the path)
 from soundact import SoundactError
 
 OUTCOMES = ("clear", "misleading", "traceback", "silent", "lost", "handled")
@@ -62,24 +62,6 @@ class Result:
     detail: str = ""
     seconds: float = 0.0
     extra: dict = field(default_factory=dict)
-
-
-class Hang(Exception):
-    """The case ran past its time limit."""
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float):
-    def expire(signum, frame):
-        raise Hang(f"did not finish within {seconds:.0f} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 def cli(*argv: object) -> CliResult:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .harness import Case, cli
-from .stores import Pristine, make_store
+from .stores import Pristine, make_store, user_folder
 
 
 class Exported:
@@ -264,18 +264,14 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
                     lambda: cli("data", "import-lerobot", root, "--out", old), ("mine.zarr",), watch=(old, root)))
     folder = new_dir()
     root = exported.copy("video", folder)
-    plain = folder / "plain"
-    plain.mkdir()
-    (plain / "notes.txt").write_text("mine")
+    plain = user_folder(folder / "plain", ["notes.txt"])
     out.append(Case("lerobot", "import --overwrite onto a folder that is not a store",
                     lambda: cli("data", "import-lerobot", root, "--out", plain, "--overwrite"), ("plain",),
                     watch=(plain,)))
     # exports over the user's folders
     for overwrite in (False, True):
         folder = new_dir()
-        target = folder / "theirs"
-        target.mkdir()
-        (target / "README.md").write_text("a user's folder")
+        target = user_folder(folder / "theirs", ["README.md"])
         flags = ("--overwrite",) if overwrite else ()
         out.append(Case("lerobot", f"export onto a folder that is not a LeRobot dataset {' '.join(flags)}",
                         lambda target=target, flags=flags: cli("data", "export-lerobot", pristine.get("small"),

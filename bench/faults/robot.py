@@ -13,7 +13,7 @@ import yaml
 
 from .harness import Case, cli
 from .runs import TrainedRun
-from .stores import Pristine
+from .stores import Pristine, user_folder
 
 REAL = {
     "kind": "real", "name": "fr3-bench",
@@ -179,9 +179,7 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
     out.append(Case("robot", "record --out an existing file", record(file, "--episodes", "1"), ("mine.zarr",),
                     watch=(file,)))
     folder = new_dir()
-    theirs = folder / "theirs"
-    theirs.mkdir()
-    (theirs / "notes.txt").write_text("mine")
+    theirs = user_folder(folder / "theirs", ["notes.txt"])
     out.append(Case("robot", "record --out a folder of the user's", record(theirs, "--episodes", "1"), ("theirs",),
                     watch=(theirs,)))
     folder = new_dir()

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .harness import Case, cli
-from .stores import Pristine, make_store
+from .stores import Pristine, make_store, user_folder
 
 SPEC = Path(__file__).resolve().parents[2] / "specs" / "ours.yaml"
 QUIET = ("--no-progress", "--no-tensorboard", "--device", "cpu")
@@ -206,22 +206,17 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
     for i in range(8):
         folder = new_dir()
         data = pristine.copy("small", folder)
-        target = folder / "mine"
-        target.mkdir()
         # at least one name a run writes (a folder with only other files is trained into, leaving them alone)
         names = list(rng.choice(["spec.yaml", "metrics.csv", "loss.png", "model.safetensors", "run.json"],
                                 size=int(rng.integers(1, 3)), replace=False))
         names += ["notes.txt"] if rng.random() < 0.5 else []
-        for n in names:
-            (target / n).write_text(f"the user's own {n}\n")
+        target = user_folder(folder / "mine", names)
         extra = ("--overwrite",) if i % 2 else ()
         out.append(Case("runs", f"train --out a folder of the user's ({', '.join(names)}) {' '.join(extra)}",
                         _train(SPEC, data, target, "--max-steps", "1", *extra), ("mine",), watch=(target,)))
     folder = new_dir()
     data = pristine.copy("small", folder)
-    beside = folder / "mine"
-    beside.mkdir()
-    (beside / "notes.txt").write_text("the user's own notes\n")
+    beside = user_folder(folder / "mine", ["notes.txt"])
     out.append(Case("runs", "train --out a folder holding only the user's notes.txt (valid: trained beside it)",
                     _train(SPEC, data, beside, "--max-steps", "1"), expect="accept",
                     check=lambda r, beside=beside: _trained_beside(r, beside), watch=(beside,)))
@@ -272,7 +267,7 @@ def cases(rng: np.random.Generator, pristine: Pristine, new_dir: Callable[[], Pa
 
 def _trained_beside(result, folder: Path) -> None:
     assert result.code == 0, result.err[-500:]
-    assert (folder / "model.safetensors").is_file() and (folder / "notes.txt").read_text() == "the user's own notes\n"
+    assert (folder / "model.safetensors").is_file() and (folder / "notes.txt").read_text() == "the user's own notes.txt\n"
 
 
 def _write(path: Path, text: str) -> Path:

@@ -57,3 +57,11 @@ class Pristine:
         dest = folder / name
         shutil.copytree(self.get(kind), dest)
         return dest
+
+
+def user_folder(path: Path, files: list[str]) -> Path:
+    """A folder of the user's own files (each holding a line naming it): what no command may change."""
+    path.mkdir()
+    for name in files:
+        (path / name).write_text(f"the user's own {name}\n")
+    return path

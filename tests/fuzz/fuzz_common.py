@@ -99,3 +99,20 @@ def snapshot(root: str | Path) -> dict[str, str]:
     files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
     return {str(p.relative_to(root) if p != root else p.name): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in files}
+
+
+def split_safetensors(raw: bytes) -> tuple[dict, bytes]:
+    """A safetensors file's JSON header and the bytes after it (the tensors' data)."""
+    import json
+    import struct
+
+    (n,) = struct.unpack("<Q", raw[:8])
+    return json.loads(raw[8 : 8 + n]), raw[8 + n :]
+
+
+def join_safetensors(header: dict, body: bytes) -> bytes:
+    import json
+    import struct
+
+    text = json.dumps(header).encode()
+    return struct.pack("<Q", len(text)) + text + body

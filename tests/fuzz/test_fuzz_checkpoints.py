@@ -4,7 +4,6 @@ and ``soundact eval``. Each case must be a CheckpointError naming the file; load
 
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,8 @@ from hypothesis import strategies as st
 from safetensors.torch import load_file, save_file
 
 from fuzz.fuzz_common import assert_cli_refused, fuzz, refused, snapshot
+from fuzz.fuzz_common import join_safetensors as _join
+from fuzz.fuzz_common import split_safetensors as _split
 from helpers import tiny_spec
 from soundact.checkpoint import CheckpointError, load_policy, save_policy
 
@@ -27,16 +28,6 @@ def good(tmp_path_factory) -> Path:
     path = save_policy(tmp_path_factory.mktemp("good") / "model.safetensors", SoundActPolicy(tiny_spec("audio_only")))
     load_policy(path)  # the undamaged file loads: every refusal below is the damage's
     return path
-
-
-def _split(raw: bytes) -> tuple[dict, bytes]:
-    (n,) = struct.unpack("<Q", raw[:8])
-    return json.loads(raw[8 : 8 + n]), raw[8 + n :]
-
-
-def _join(header: dict, body: bytes) -> bytes:
-    text = json.dumps(header).encode()
-    return struct.pack("<Q", len(text)) + text + body
 
 
 @dataclass
