@@ -4,7 +4,8 @@
 ``load_policy(path)`` needs nothing else. ``train_state.pt`` holds what resuming needs (raw weights, EMA,
 optimizer, schedule, step, RNG) and is read with ``torch.load(weights_only=True)``: tensors and plain data only.
 Both are written to a temporary file and renamed into place, so a kill at any moment leaves the previous
-checkpoint intact.
+checkpoint intact, and both carry BLAKE2b digests of their tensors, compared on load: neither format checks its
+bytes, and a changed byte inside a weight reads as another plausible number.
 """
 
 from __future__ import annotations
