@@ -14,8 +14,11 @@ compare (``soundact data verify`` prints it).
 from __future__ import annotations
 
 import hashlib
+from typing import Any
 
 import numpy as np
+
+from ..errors import DatasetError
 
 ATTRIBUTE = "episode_checksums"  # meta group attribute: one {array: hex digest} per committed episode
 ALGORITHM = "blake2b-128"
@@ -34,3 +37,17 @@ def digest(values: np.ndarray) -> str:
 def episode_digests(arrays: dict[str, np.ndarray]) -> dict[str, str]:
     """One digest per array of an episode, keyed by the array's name (``image``, ..., ``audio``)."""
     return {name: digest(values) for name, values in sorted(arrays.items())}
+
+
+def read(value: Any, n_episodes: int, where: object) -> list[dict | None] | None:
+    """The attribute as read from a store: None where it has none (a store from before the checksums); else one
+    entry per committed episode, None for an episode appended before (to such a store)."""
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) < n_episodes \
+            or not all(x is None or isinstance(x, dict) for x in value[:n_episodes]):
+        raise DatasetError(
+            f"{where}: meta attribute {ATTRIBUTE} has {len(value) if isinstance(value, list) else 'no'} entries for "
+            f"{n_episodes} episodes (one mapping, or null, per episode), got {value!r:.80}"
+        )
+    return [None if x is None else dict(x) for x in value[:n_episodes]]

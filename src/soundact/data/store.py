@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from . import checksums
+from .appending import truncate_tail, write_episode_data
 from .checks import check_meta_rates
 from .episode import Episode, jsonable, validate_episode
 from .layout import (
@@ -171,19 +172,10 @@ class EpisodeStore:
                 f"{p}: meta attribute episode_info has {len(info) if isinstance(info, list) else 'no'} entries "
                 f"for {n_ep} episodes (one mapping per episode), got {info!r:.80}"
             )
-        sums = g["meta"].attrs.get(checksums.ATTRIBUTE)
-        if sums is not None and (not isinstance(sums, list) or len(sums) < n_ep
-                                 or not all(x is None or isinstance(x, dict) for x in sums[:n_ep])):
-            raise DatasetError(
-                f"{p}: meta attribute {checksums.ATTRIBUTE} has {len(sums) if isinstance(sums, list) else 'no'} "
-                f"entries for {n_ep} episodes (one mapping, or null, per episode), got {sums!r:.80}"
-            )
         self._ends = ends
         self._audio_ends = audio_ends
         self._info = [dict(x) for x in info[:n_ep]]
-        # None: a store from before the checksums (nothing to compare); an entry None: an episode appended to one
-        self._checksums: list[dict | None] | None = None if sums is None else [
-            None if x is None else dict(x) for x in sums[:n_ep]]
+        self._checksums = checksums.read(g["meta"].attrs.get(checksums.ATTRIBUTE), n_ep, p)
         return n_ep
 
     def _load_arrays(self, n_ep: int) -> None:
@@ -461,21 +453,10 @@ class EpisodeStore:
         n_ep = self.num_episodes
         n0, m0 = self.num_steps, self.num_audio_samples
         t, n_a = ep["state"].shape[0], ep["audio"].shape[1]
-        self._truncate_tail(n0, m0, n_ep)
+        self._truncate_tail(n0, m0)
 
         # 1. the data, beyond the committed prefix
-        stored: dict[str, np.ndarray] = {}
-        for name in STEP_ARRAYS:
-            arr = self._arrays[name]
-            arr.resize((n0 + t,) + tuple(arr.shape[1:]))
-            values = ep[name] + m0 if name == "audio_index" else ep[name]
-            stored[name] = np.asarray(values, dtype=STEP_ARRAYS[name])
-            arr[n0 : n0 + t] = stored[name]
-        au = self._arrays[AUDIO_ARRAY]
-        au.resize((au.shape[0], m0 + n_a))
-        stored[AUDIO_ARRAY] = np.asarray(ep["audio"], dtype=np.float32)
-        if n_a:
-            au[:, m0 : m0 + n_a] = stored[AUDIO_ARRAY]
+        stored = write_episode_data(self._arrays, ep, n0, m0)
         # 2. the audio boundary, the info and the checksums (ignored by readers until step 3 commits them)
         aends = g["meta"]["audio_episode_ends"]
         aends.resize((n_ep + 1,))
@@ -500,21 +481,6 @@ class EpisodeStore:
         # a crash between the resize and this write leaves a -1 entry (the fill value): not committed
         ends[n_ep] = n_steps
 
-    def _truncate_tail(self, n0: int, m0: int, n_ep: int) -> None:
+    def _truncate_tail(self, n0: int, m0: int) -> None:
         """Drop whatever an interrupted append left beyond the committed episodes."""
-        for name in STEP_ARRAYS:
-            arr = self._arrays[name]
-            if arr.shape[0] != n0:
-                arr.resize((n0,) + tuple(arr.shape[1:]))
-        au = self._arrays[AUDIO_ARRAY]
-        if au.shape[1] != m0:
-            au.resize((au.shape[0], m0))
-        meta = self._group["meta"]
-        for name in ("episode_ends", "audio_episode_ends"):
-            if meta[name].shape[0] != n_ep:
-                meta[name].resize((n_ep,))
-        if len(meta.attrs.get("episode_info", [])) != n_ep:
-            meta.attrs["episode_info"] = list(self._info)
-        sums = meta.attrs.get(checksums.ATTRIBUTE)
-        if isinstance(sums, list) and len(sums) != n_ep:
-            meta.attrs[checksums.ATTRIBUTE] = list(self._checksums or [])
+        truncate_tail(self._group, self._arrays, n0, m0, self._info, self._checksums)
