@@ -25,8 +25,8 @@ TINY = ("--profile", "cpu", "--profile", "tiny")
 
 BAD_FLAGS = [
     (("--max-steps", "0"), "--max-steps"), (("--max-steps", "-3"), "--max-steps"),
-    (("--max-steps", "1e3"), "--max-steps"), (("--batch-size", "0"), "--batch-size"),
-    (("--batch-size", "-2"), "--batch-size"), (("--batch-size", "100000"), "batch_size"),
+    (("--max-steps", "1e3"), "--max-steps"), (("--batch-size", "0"), "batch_size"),
+    (("--batch-size", "-2"), "batch_size"), (("--batch-size", "100000"), "batch_size"),
     (("--batch-size", "500"), "batch"), (("--epochs", "0"), "epochs"), (("--epochs", "-1"), "epochs"),
     (("--seed", "-1"), "seed"), (("--seed", "x"), "--seed"), (("--workers", "-1"), "--workers"),
     (("--workers", "100000"), "--workers"), (("--device", "cuda"), "cuda"), (("--device", "cuda:3"), "cuda"),

@@ -54,8 +54,8 @@ def add_parser(sub) -> None:
     p.add_argument("--data", required=True, help="episode dataset (zarr folder)")
     p.add_argument("--out", help="run folder (default runs/<spec name>); an existing one is resumed")
     add_overlay_arguments(p)
-    p.add_argument("--epochs", type=COUNT, help="same as --set training.epochs=N")
-    p.add_argument("--batch-size", type=COUNT, help="same as --set training.batch_size=N")
+    p.add_argument("--epochs", type=int, help="same as --set training.epochs=N")
+    p.add_argument("--batch-size", type=int, help="same as --set training.batch_size=N")
     p.add_argument("--seed", type=SEED, help="same as --set training.seed=N")
     p.add_argument("--max-steps", type=COUNT, help="stop after this many optimizer steps")
     p.add_argument("--overwrite", action="store_true",
