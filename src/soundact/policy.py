@@ -8,6 +8,7 @@ lives inside the policy (so it is saved in every checkpoint), as in Diffusion Po
 from __future__ import annotations
 
 import logging
+from numbers import Integral
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -282,8 +283,9 @@ class SoundActPolicy(nn.Module):
     def set_inference_steps(self, steps: int) -> None:
         """Sample the head in ``steps`` steps from now on (a diffusion or flow head; checked against its params'
         rules, e.g. at most the diffusion head's training timesteps). The checkpoint's spec is left as it was."""
-        if isinstance(steps, bool) or not isinstance(steps, int):
+        if isinstance(steps, bool) or not isinstance(steps, Integral):  # (numpy's ints are Integral too)
             raise PolicyConfigError(f"inference steps must be an int, got {steps!r}")
+        steps = int(steps)
         params = getattr(self.head, "params", None)
         if params is None or "num_inference_steps" not in type(params).model_fields:
             raise PolicyConfigError(f"the {self.spec.head.name} head has no inference step count to set")

@@ -267,3 +267,9 @@ def test_predict_action_chunk_refuses_arrays_and_mismatched_batches(make_policy)
     with pytest.raises(ObservationError, match=r"batch of 2, but 'state' has a batch of 1"):
         policy.predict_action_chunk({**batch, "image": batch["image"].repeat(2, 1, 1, 1, 1)})
     assert policy.predict_action_chunk(batch).shape == (1, policy.spec.action.horizon, policy.spec.action.dim)
+
+
+def test_a_numpy_int_is_an_int_for_inference_steps(make_policy):
+    policy = make_policy()
+    policy.set_inference_steps(np.int64(4))
+    assert policy.head.params.num_inference_steps == 4 and type(policy.head.params.num_inference_steps) is int
