@@ -47,12 +47,17 @@ def weights_digests(tensors: dict[str, torch.Tensor]) -> dict[str, str]:
 
     out = {}
     for name in sorted(tensors):
-        t = tensors[name].detach().cpu().contiguous()
         h = hashlib.blake2b(digest_size=16)
-        h.update(f"{t.dtype}|{list(t.shape)}|".encode())
-        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        _hash_tensor(h, "", tensors[name])
         out[name] = h.hexdigest()
     return out
+
+
+def _hash_tensor(h: Any, label: str, t: torch.Tensor) -> None:
+    """Feed ``label``, the tensor's dtype, its shape and its bytes (any dtype, bf16 included) to ``h``."""
+    t = t.detach().cpu().contiguous()
+    h.update(f"{label}{t.dtype}|{list(t.shape)}|".encode())
+    h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
 
 
 def _check_digests(tensors: dict[str, torch.Tensor], meta: dict[str, str], where: str) -> None:
@@ -263,9 +268,7 @@ def _state_digest(state: Any) -> str:
         elif isinstance(x, (list, tuple)):
             stack.extend((f"{where}.{i}", v) for i, v in reversed(list(enumerate(x))))
         elif isinstance(x, torch.Tensor):
-            t = x.detach().cpu().contiguous()
-            h.update(f"{where}|{t.dtype}|{list(t.shape)}|".encode())
-            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+            _hash_tensor(h, f"{where}|", x)
     return h.hexdigest()
 
 

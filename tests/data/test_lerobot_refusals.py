@@ -1,4 +1,4 @@
-"""Import refusals the fault round found missing (bench/fault_round.py): each damaged LeRobot folder is refused
+"""What a LeRobot import refuses beyond a readable folder: each damaged LeRobot folder is refused
 with a message naming the file and field, and nothing is written at --out."""
 
 from __future__ import annotations

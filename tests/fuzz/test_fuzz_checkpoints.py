@@ -150,7 +150,7 @@ def test_a_tensor_of_another_kind_of_dtype_is_refused(good, tmp_path):
     assert name in str(err) and "dtype" in str(err)
 
 
-# -- the weights' digests (found missing by the fault round: a flipped byte inside a weight loaded silently) ------
+# -- the digests: a changed byte inside a weight reads as another plausible number, only a digest tells ---------
 @given(data=st.data())
 @fuzz(25)
 def test_any_changed_byte_inside_a_weight_is_refused_naming_the_tensor(good, tmp_path_factory, data):

@@ -160,7 +160,7 @@ def test_numeric_flags_out_of_range_are_one_line_errors_before_anything_runs(arg
     assert list(tmp_path.iterdir()) == []
 
 
-# -- found by the fault round (bench/fault_round.py) ----------------------------------------------------------
+# -- values no rig can have, and files that are not rig files ------------------------------------------------
 @pytest.mark.parametrize("kind", [["real"], {"a": 1}, 3])
 def test_a_kind_that_is_not_a_name_is_refused(kind):
     with pytest.raises(RigError, match=r"kind: expected 'real' or 'sim', got"):

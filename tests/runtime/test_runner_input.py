@@ -204,7 +204,7 @@ def test_only_the_steps_that_will_run_are_judged(make_policy, make_obs):
         PolicyRunner(policy, n_action_steps=16).select_action(make_obs(0))
 
 
-# -- found by the fault round (bench/fault_round.py) ----------------------------------------------------------
+# -- absurd but finite input, settings checked first, a closed runner, the policy's own setters ------------------
 @pytest.mark.parametrize("value", [1e30, -3e7])
 def test_a_state_beyond_any_unit_is_refused_and_changes_nothing(make_policy, make_obs, value):
     runner = PolicyRunner(make_policy())

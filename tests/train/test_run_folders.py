@@ -250,8 +250,8 @@ def test_a_downloaded_checkpoint_beside_the_user_s_spec_is_not_a_run_folder(data
 
 @pytest.mark.parametrize("text", ["the user's own notes\n", "{}", '{"format": "someone-else/1"}', "\xff\xfe"])
 def test_a_run_json_that_is_not_a_run_record_is_the_user_s_file(dataset, tmp_path, text):
-    """Found by the fault round: a folder holding only the user's own run.json was taken for a run's and
-    everything in it replaced."""
+    """Only a soundact run record makes a folder a run's: a user's own run.json beside their files must not get
+    them replaced."""
     folder = tmp_path / "mine"
     folder.mkdir()
     (folder / "run.json").write_text(text)
