@@ -128,7 +128,9 @@ def _check_chunks(store: EpisodeStore, decode: bool, silent_audio: bool, error: 
 
 
 def _check_checksums(store: EpisodeStore, error: type[Exception]) -> None:
-    """Every episode's arrays against the digests written with it (rule 5): what no value rule can see."""
+    """Every episode's arrays against the digests written with it (rule 5): what no value rule can see. The
+    low-dim arrays are read whole once (a chunk holds many episodes); images and audio episode by episode."""
+    low_dim = {n: store.read_steps(n, 0, store.num_steps) for n in STEP_ARRAYS if n != "image"}
     for e in range(store.num_episodes):
         want = store.episode_checksums(e)
         if want is None:
@@ -138,7 +140,10 @@ def _check_checksums(store: EpisodeStore, error: type[Exception]) -> None:
         for name in [*STEP_ARRAYS, AUDIO_ARRAY]:
             if name not in want:
                 continue
-            values = store.read_audio(a_lo, a_hi) if name == AUDIO_ARRAY else store.read_steps(name, lo, hi)
+            if name in low_dim:
+                values = low_dim[name][lo:hi]
+            else:
+                values = store.read_audio(a_lo, a_hi) if name == AUDIO_ARRAY else store.read_steps(name, lo, hi)
             if checksums.digest(values) != want[name]:
                 span = f"samples {a_lo}-{a_hi - 1}" if name == AUDIO_ARRAY else f"steps {lo}-{hi - 1}"
                 raise error(
