@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..accel import prepare_for_inference
 from ..specs import PolicySpec, resolve_spec
 from .floors import median, synchronizer
 from .policy_bench import autocast_for, fitted_policy, precisions_to_run, random_batch
@@ -58,7 +59,9 @@ def head_step_timings(specs: list[PolicySpec], *, rounds: int = 5, device: str |
         built = {}
         for sampler, steps in VARIANTS:
             variant = with_head(spec, sampler, steps)
-            built[(sampler, steps)] = (fitted_policy(variant, device).eval(), random_batch(variant, 1, device=device))
+            policy = fitted_policy(variant, device).eval()
+            prepare_for_inference(policy, device)  # the layouts load_policy gives every evaluated policy
+            built[(sampler, steps)] = (policy, random_batch(variant, 1, device=device))
         for precision in precisions_to_run(spec, device):
             log(f"{spec.name} ({precision}): the chunk with each head, {rounds} rounds ...")
             chunk: dict = {v: [] for v in VARIANTS}
