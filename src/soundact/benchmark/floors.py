@@ -74,8 +74,8 @@ def memory_gbps(mib: int = 512, repeats: int = 5, device: str | torch.device = "
 
 
 def cpu_model(cpuinfo: str | None = None) -> str:
-    """The CPU's model name, with its x86 family and model numbers: virtual machines often report only a vendor
-    line ("AMD EPYC"), and CPU generations with different instruction sets share it."""
+    """The CPU's model name, with its x86 family and model numbers: virtual machines often report only a product
+    line's name, which CPU generations with different instruction sets share."""
     if cpuinfo is None:
         try:
             with open("/proc/cpuinfo") as fh:
