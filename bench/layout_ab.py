@@ -1,7 +1,7 @@
 """The per-head bench's chunk (encode + head.sample, batch 1) of ours@cpu in the default memory layout against the
 layout ``load_policy`` gives every evaluated policy (``prepare_for_inference``: channels-last ResNet encoders on
-x86), the same weights, rounds taken in turn. Why it exists: ``soundact bench``'s per-head section built its
-policies without that step until 2026-12-25, so its encoders ran in a layout no evaluation runs.
+x86), the same weights, rounds taken in turn: what that layout is worth, and why ``soundact bench`` must time
+policies laid out as evaluation runs them (a bench that skips the step reports a layout nobody runs).
 
     python bench/layout_ab.py [--rounds 40]
 

@@ -295,12 +295,12 @@ def test_head_step_timings_times_every_variant_at_every_precision(monkeypatch):
 def test_the_heads_section_times_policies_laid_out_as_load_policy_lays_them(monkeypatch):
     """Its figures are for the policies evaluation runs: each variant goes through prepare_for_inference."""
     import soundact.benchmark.head_steps as head_steps
-    from soundact.specs import load_spec
+    from helpers import tiny_spec
 
     prepared = []
     monkeypatch.setattr(head_steps, "VARIANTS", (("flow", 1), ("ddim", 2)))
     monkeypatch.setattr(head_steps, "precisions_to_run", lambda spec, device: ["fp32"])
     monkeypatch.setattr(head_steps, "prepare_for_inference", lambda policy, device: prepared.append(policy))
-    rows = head_steps.head_step_timings([load_spec("ours", "cpu", "tiny")], rounds=1, log=lambda *a: None)
+    rows = head_steps.head_step_timings([tiny_spec("ours")], rounds=1, log=lambda *a: None)
     assert len(prepared) == 2 and len({id(p) for p in prepared}) == 2
     assert [(r.sampler, r.steps) for r in rows] == [("flow", 1), ("ddim", 2)]
